@@ -1,0 +1,111 @@
+"""Noise schedule, forward noising and the two reverse steps (DDPM ancestral, DDIM).
+
+Epsilon prediction throughout. The formulas follow Ho et al. (DDPM) and Song et al. (DDIM);
+the defaults (100 training steps, `squaredcos_cap_v2` betas, `fixed_small` variance,
+clip of the predicted clean sample to [-1, 1], "leading" timestep spacing) are Diffusion
+Policy's, and tests check each step against diffusers' schedulers to 1e-5.
+"""
+import math
+
+import torch
+
+BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")
+SAMPLERS = ("ddpm", "ddim")
+
+
+def cosine_betas(num_steps, max_beta=0.999):
+    """Betas of the cosine schedule (Nichol & Dhariwal): alpha_bar(s) = cos²((s + 0.008)/1.008 · π/2)."""
+    alpha_bar = lambda s: math.cos((s + 0.008) / 1.008 * math.pi / 2) ** 2
+    betas = [min(1 - alpha_bar((i + 1) / num_steps) / alpha_bar(i / num_steps), max_beta) for i in range(num_steps)]
+    return torch.tensor(betas, dtype=torch.float32)
+
+
+class NoiseSchedule:
+    """A discrete diffusion of `num_train_steps` steps: x_t = √ᾱ_t x_0 + √(1-ᾱ_t) ε."""
+
+    def __init__(self, num_train_steps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True, clip_range=1.0):
+        if not isinstance(num_train_steps, int) or num_train_steps < 1:
+            raise ValueError(f"num_train_steps: got {num_train_steps!r}, expected an integer >= 1")
+        if beta_schedule == "squaredcos_cap_v2":
+            self.betas = cosine_betas(num_train_steps)
+        elif beta_schedule == "linear":
+            self.betas = torch.linspace(1e-4, 0.02, num_train_steps, dtype=torch.float32)
+        else:
+            raise ValueError(f"beta_schedule: got {beta_schedule!r}, expected one of {BETA_SCHEDULES}")
+        self.num_train_steps = num_train_steps
+        self.beta_schedule = beta_schedule
+        self.clip_sample = clip_sample
+        self.clip_range = clip_range
+        self.alphas = 1.0 - self.betas
+        self.alphas_cumprod = torch.cumprod(self.alphas, dim=0)
+
+    # -- helpers -------------------------------------------------------------------------
+    def alpha_bar(self, t):
+        """ᾱ_t; t < 0 means 'before the first step' (ᾱ = 1)."""
+        return self.alphas_cumprod[t] if t >= 0 else torch.tensor(1.0)
+
+    def timesteps(self, num_steps=None):
+        """Descending inference timesteps, evenly spaced from 0 ('leading' spacing)."""
+        n = self.num_train_steps if num_steps is None else num_steps
+        if not isinstance(n, int) or not 1 <= n <= self.num_train_steps:
+            raise ValueError(f"num_steps: got {num_steps!r}, expected an integer in [1, {self.num_train_steps}]")
+        ratio = self.num_train_steps // n
+        return [i * ratio for i in reversed(range(n))]
+
+    def q_sample(self, x0, t, noise):
+        """Forward noising: x_t for a batch of clean samples x0 (B, ...) at integer steps t (B,)."""
+        ab = self.alphas_cumprod.to(x0.device)[t].view(-1, *([1] * (x0.dim() - 1)))
+        return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+
+    def predict_x0(self, x_t, eps, t):
+        """The clean sample implied by ε at step t, clipped when `clip_sample`."""
+        ab = self.alpha_bar(t)
+        x0 = (x_t - (1 - ab).sqrt() * eps) / ab.sqrt()
+        return x0.clamp(-self.clip_range, self.clip_range) if self.clip_sample else x0
+
+    # -- reverse steps -------------------------------------------------------------------
+    def ddpm_step(self, eps, t, x_t, prev_t=None, noise=None):
+        """One ancestral step x_t → x_prev (posterior mean + fixed_small variance)."""
+        prev_t = t - 1 if prev_t is None else prev_t
+        ab_t, ab_prev = self.alpha_bar(t), self.alpha_bar(prev_t)
+        alpha_t = ab_t / ab_prev
+        beta_t = 1 - alpha_t
+        x0 = self.predict_x0(x_t, eps, t)
+        mean = (ab_prev.sqrt() * beta_t / (1 - ab_t)) * x0 + (alpha_t.sqrt() * (1 - ab_prev) / (1 - ab_t)) * x_t
+        if t > 0:
+            var = ((1 - ab_prev) / (1 - ab_t) * beta_t).clamp(min=1e-20)
+            noise = torch.randn_like(x_t) if noise is None else noise
+            mean = mean + var.sqrt() * noise
+        return mean
+
+    def ddim_step(self, eps, t, x_t, prev_t, eta=0.0, noise=None):
+        """One DDIM step x_t → x_prev_t; eta=0 is deterministic, eta=1 matches DDPM's variance."""
+        ab_t, ab_prev = self.alpha_bar(t), self.alpha_bar(prev_t)
+        x0 = self.predict_x0(x_t, eps, t)
+        std = eta * ((1 - ab_prev) / (1 - ab_t) * (1 - ab_t / ab_prev)).sqrt()
+        x_prev = ab_prev.sqrt() * x0 + (1 - ab_prev - std**2).sqrt() * eps
+        if eta > 0:
+            noise = torch.randn_like(x_t) if noise is None else noise
+            x_prev = x_prev + std * noise
+        return x_prev
+
+    def sample(self, eps_fn, x_T, sampler="ddpm", num_steps=None, eta=0.0, generator=None, callback=None):
+        """Run the reverse chain from x_T with `eps_fn(x_t, t) -> ε`. Returns x_0.
+
+        `callback(t, x_t)` (optional) sees every intermediate sample, e.g. for a plot.
+        """
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler: got {sampler!r}, expected one of {SAMPLERS}")
+        steps = self.timesteps(num_steps)
+        x = x_T
+        for i, t in enumerate(steps):
+            prev_t = steps[i + 1] if i + 1 < len(steps) else -1
+            eps = eps_fn(x, t)
+            noise = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+            if sampler == "ddpm":
+                x = self.ddpm_step(eps, t, x, prev_t=prev_t, noise=noise)
+            else:
+                x = self.ddim_step(eps, t, x, prev_t, eta=eta, noise=noise)
+            if callback is not None:
+                callback(t, x)
+        return x
