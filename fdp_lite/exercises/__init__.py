@@ -1,0 +1,6 @@
+"""Homework checks. Each notebook's exercises live in one module here; a check runs the
+learner's function against the library's reference on random inputs and raises an
+AssertionError with a hint when they disagree.
+"""
+from . import tools, ddpm, poe, fdp  # noqa: F401
+from ._check import ExerciseError, passed  # noqa: F401

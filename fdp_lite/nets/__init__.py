@@ -1,0 +1,4 @@
+"""Denoiser networks. Each takes `members=K` to run K independent copies in one call."""
+from .layers import BatchedLinear, SinusoidalPosEmb, StepEncoder, stack_members, take_member  # noqa: F401
+from .mlp import FiLMResMLP  # noqa: F401
+from .unet1d import ConditionalUnet1D  # noqa: F401

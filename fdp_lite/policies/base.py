@@ -1,0 +1,126 @@
+"""What every policy shares: shapes, checks, normalization, the ε loss, sampling, action chunks.
+
+A policy implements `eps_fn(cond, **options)`, returning the function ε(x_t, t) it denoises
+with for a batch of observation features `cond`; everything else is here.
+"""
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..diffusion import NoiseSchedule
+from ..nets import ConditionalUnet1D, FiLMResMLP
+from ..normalizer import Normalizer
+
+
+class Policy(nn.Module):
+    kind = None
+
+    def __init__(self, config):
+        super().__init__()
+        self.config = config
+        self.schedule = NoiseSchedule(config.num_train_steps, config.beta_schedule, config.clip_sample)
+        self.normalizer = Normalizer(config.obs_dim, config.action_dim)
+
+    # -- shapes and checks ------------------------------------------------------------
+    @property
+    def cond_dim(self):
+        return self.config.n_obs_steps * self.config.obs_dim
+
+    @property
+    def device(self):
+        return next(self.parameters()).device
+
+    def check_obs(self, obs, name="obs"):
+        c = self.config
+        obs = _as_float(obs, name, self.device)
+        if obs.dim() != 3 or obs.shape[1:] != (c.n_obs_steps, c.obs_dim):
+            raise ValueError(f"{name}: got shape {tuple(obs.shape)}, expected (B, To={c.n_obs_steps}, "
+                             f"obs_dim={c.obs_dim})")
+        _check_finite(obs, name)
+        return obs
+
+    def check_action(self, action, name="action"):
+        c = self.config
+        action = _as_float(action, name, self.device)
+        if action.dim() != 3 or action.shape[1:] != (c.horizon, c.action_dim):
+            raise ValueError(f"{name}: got shape {tuple(action.shape)}, expected (B, H={c.horizon}, "
+                             f"action_dim={c.action_dim})")
+        _check_finite(action, name)
+        return action
+
+    def features(self, obs):
+        """Observation features the denoisers are conditioned on: normalized, flattened (B, To·Do)."""
+        return self.normalizer.normalize(obs, "obs").flatten(1)
+
+    # -- denoiser plumbing ------------------------------------------------------------
+    def make_denoiser(self, members=None, width=None):
+        c = self.config
+        if c.net == "mlp":
+            return FiLMResMLP(c.horizon * c.action_dim, self.cond_dim, width or c.width, c.depth, c.step_dim, members)
+        return ConditionalUnet1D(c.action_dim, self.cond_dim, c.unet_dims, c.kernel, c.step_dim, members)
+
+    def run_denoiser(self, net, x, t, cond):
+        """Apply a denoiser to x (B, H, Da); returns (B, H, Da) or (K, B, H, Da)."""
+        if self.config.net == "unet":
+            return net(x, t, cond)
+        y = net(x.flatten(-2), t, cond)
+        return y.unflatten(-1, (self.config.horizon, self.config.action_dim))
+
+    def eps_fn(self, cond, **options):
+        raise NotImplementedError
+
+    def aux_loss(self):
+        """Extra loss terms from the last forward pass (e.g. MoE load balancing)."""
+        return 0.0
+
+    # -- the interface ------------------------------------------------------------------
+    def compute_loss(self, batch, generator=None):
+        """Algorithm 1's loss: ||ε − ε_θ(√ᾱ a + √(1−ᾱ) ε, o, t)||² on a batch {"obs", "action"}."""
+        for key in ("obs", "action"):
+            if key not in batch:
+                raise ValueError(f"batch: got keys {sorted(batch)}, expected 'obs' and 'action'")
+        obs = self.check_obs(batch["obs"], "batch['obs']")
+        action = self.check_action(batch["action"], "batch['action']")
+        if obs.shape[0] != action.shape[0]:
+            raise ValueError(f"batch: got {obs.shape[0]} observations and {action.shape[0]} actions, expected equal")
+        x0 = self.normalizer.normalize(action, "action")
+        noise = torch.randn(x0.shape, generator=generator, device=x0.device)
+        t = torch.randint(0, self.schedule.num_train_steps, (x0.shape[0],), generator=generator, device=x0.device)
+        eps = self.eps_fn(self.features(obs), training=True)(self.schedule.q_sample(x0, t, noise), t)
+        return F.mse_loss(eps, noise) + self.aux_loss()
+
+    @torch.no_grad()
+    def sample(self, obs, sampler=None, num_steps=None, eta=0.0, generator=None, **options):
+        """Action chunks (B, H, Da) in data units, by reverse diffusion (Algorithm 2)."""
+        obs = self.check_obs(obs)
+        c = self.config
+        sampler = sampler or c.sampler
+        num_steps = num_steps or (c.num_inference_steps if sampler == "ddim" else c.num_train_steps)
+        x_T = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)
+        eps_fn = self.eps_fn(self.features(obs), **options)
+        x0 = self.schedule.sample(eps_fn, x_T, sampler, num_steps, eta, generator)
+        return self.normalizer.unnormalize(x0, "action")
+
+    def predict_action(self, obs_history, **options):
+        """The executed slice chunk[To−1 : To−1+Ta] of a sampled chunk: (B, Ta, Da)."""
+        c = self.config
+        chunk = self.sample(obs_history, **options)
+        return chunk[:, c.n_obs_steps - 1: c.n_obs_steps - 1 + c.n_action_steps]
+
+    def num_params(self):
+        return sum(p.numel() for p in self.parameters())
+
+
+def _as_float(x, name, device):
+    if not torch.is_tensor(x):
+        try:
+            x = torch.as_tensor(x, dtype=torch.float32)
+        except Exception as e:
+            raise ValueError(f"{name}: got {type(x).__name__}, expected a float tensor or array") from e
+    return x.to(device=device, dtype=torch.float32)
+
+
+def _check_finite(x, name):
+    if not torch.isfinite(x).all():
+        bad = (~torch.isfinite(x)).sum().item()
+        raise ValueError(f"{name}: got {bad} NaN/inf values, expected finite values")

@@ -1,0 +1,76 @@
+"""One configuration for every policy, validated at construction."""
+from dataclasses import asdict, dataclass, fields
+
+NETS = ("mlp", "unet")
+ROUTER_MODES = ("softmax", "raw", "affine")
+
+
+@dataclass
+class PolicyConfig:
+    obs_dim: int
+    action_dim: int
+    n_obs_steps: int = 2  # To: observation history
+    horizon: int = 16  # H: predicted action chunk
+    n_action_steps: int = 8  # Ta: executed actions, chunk[To-1 : To-1+Ta]
+    # denoiser
+    net: str = "mlp"  # "mlp" (FiLM residual MLP) or "unet" (ConditionalUnet1D)
+    width: int = 256  # mlp width
+    depth: int = 3  # mlp residual blocks
+    unet_dims: tuple = (64, 128, 256)
+    kernel: int = 5
+    step_dim: int = 64
+    # diffusion
+    num_train_steps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    sampler: str = "ddim"  # default for sample(); "ddpm" or "ddim"
+    num_inference_steps: int = 10
+    # FDP
+    num_components: int = 4
+    router_mode: str = "softmax"
+    router_hidden: int = 256
+    learn_temperature: bool = True
+    # MoE baselines (SDP-style, MoDE-style)
+    num_experts: int = 4
+    top_k: int = 2
+    balance_weight: float = 0.0  # 0.01 for MoDE by default (see make_policy)
+
+    def __post_init__(self):
+        self.unet_dims = tuple(self.unet_dims)
+        for name in ("action_dim", "n_obs_steps", "horizon", "n_action_steps", "width", "depth",
+                     "num_train_steps", "num_inference_steps", "num_experts", "step_dim"):
+            _positive_int(name, getattr(self, name))
+        if not isinstance(self.obs_dim, int) or self.obs_dim < 0:
+            raise ValueError(f"obs_dim: got {self.obs_dim!r}, expected an integer >= 0")
+        if not isinstance(self.num_components, int) or self.num_components < 1:
+            raise ValueError(f"num_components: got {self.num_components!r}, expected an integer K >= 1")
+        if self.router_mode not in ROUTER_MODES:
+            raise ValueError(f"router_mode: got {self.router_mode!r}, expected one of {ROUTER_MODES}")
+        if self.net not in NETS:
+            raise ValueError(f"net: got {self.net!r}, expected one of {NETS}")
+        if self.sampler not in ("ddpm", "ddim"):
+            raise ValueError(f"sampler: got {self.sampler!r}, expected 'ddpm' or 'ddim'")
+        if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
+            raise ValueError(f"n_action_steps: got {self.n_action_steps} with n_obs_steps={self.n_obs_steps}, "
+                             f"expected n_obs_steps - 1 + n_action_steps <= horizon={self.horizon}")
+        if not 1 <= self.top_k <= self.num_experts:
+            raise ValueError(f"top_k: got {self.top_k}, expected 1 <= top_k <= num_experts={self.num_experts}")
+
+    def to_dict(self):
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d):
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"config: got unknown keys {sorted(unknown)}, expected a subset of {sorted(known)}")
+        return cls(**d)
+
+    def replace(self, **changes):
+        return PolicyConfig.from_dict({**self.to_dict(), **changes})
+
+
+def _positive_int(name, value):
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{name}: got {value!r}, expected an integer >= 1")

@@ -1,0 +1,82 @@
+"""FDP: K diffusion components composed by an observation-conditioned router.
+
+ε(x, o, t) = Σ_i w_i(o) ε_i(x, o, t) — the score of Π p_i(a|o)^{w_i(o)}. The K components are
+one K-member network, evaluated in a single batched call.
+"""
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..policies.config import ROUTER_MODES
+from .base import Policy
+
+
+class Router(nn.Module):
+    """Linear(in → hidden) → Mish → Linear(hidden → K); logits / (softplus(T) + 0.01) if learned.
+
+    Modes: 'softmax' (weights ≥ 0, sum 1), 'raw' (the logits), 'affine' (logits − mean + 1/K).
+    A boolean `mask` (K,) switches components off: logit −inf under softmax, weight 0 otherwise.
+    """
+
+    def __init__(self, in_dim, num_components, hidden=256, mode="softmax", learn_temperature=True):
+        super().__init__()
+        if mode not in ROUTER_MODES:
+            raise ValueError(f"mode: got {mode!r}, expected one of {ROUTER_MODES}")
+        if not isinstance(num_components, int) or num_components < 1:
+            raise ValueError(f"num_components: got {num_components!r}, expected an integer K >= 1")
+        self.mode, self.num_components = mode, num_components
+        self.net = nn.Sequential(nn.Linear(in_dim, hidden), nn.Mish(), nn.Linear(hidden, num_components))
+        self.temperature = nn.Parameter(torch.zeros(())) if learn_temperature else None
+
+    def logits(self, features):
+        z = self.net(features)
+        return z / (F.softplus(self.temperature) + 0.01) if self.temperature is not None else z
+
+    def forward(self, features, mask=None):
+        z = self.logits(features)
+        k = self.num_components
+        if mask is not None:
+            mask = torch.as_tensor(mask, dtype=torch.bool, device=z.device)
+            if mask.shape != (k,) or not mask.any():
+                raise ValueError(f"mask: got {tuple(mask.tolist())}, expected K={k} booleans with at least one True")
+        if self.mode == "softmax":
+            return torch.softmax(z if mask is None else z.masked_fill(~mask, float("-inf")), dim=-1)
+        w = z if self.mode == "raw" else z - z.mean(-1, keepdim=True) + 1.0 / k
+        return w if mask is None else w * mask
+
+
+class FactorizedDiffusionPolicy(Policy):
+    kind = "fdp"
+
+    def __init__(self, config):
+        super().__init__(config)
+        c = config
+        self.components = self.make_denoiser(members=c.num_components)
+        self.router = Router(self.cond_dim, c.num_components, c.router_hidden, c.router_mode, c.learn_temperature)
+
+    @property
+    def num_components(self):
+        return self.components.members
+
+    def weights(self, obs, mask=None):
+        """Router weights (B, K) for raw observations (B, To, Do)."""
+        return self.router(self.features(self.check_obs(obs)), mask)
+
+    def component_eps(self, x, t, cond):
+        """ε of every component: (K, B, H, Da), in one batched call."""
+        return self.run_denoiser(self.components, x, t, cond)
+
+    def eps_fn(self, cond, mask=None, component=None, weights=None, training=False):
+        """The composed ε; weights are computed once per chunk (the router sees detached features).
+
+        component=i: that component alone (weight 1); mask: a subset of components;
+        weights: explicit (B, K) weights instead of the router's.
+        """
+        if component is not None:
+            if not 0 <= component < self.num_components:
+                raise ValueError(f"component: got {component}, expected an index in [0, {self.num_components})")
+            return lambda x, t: self.component_eps(x, t, cond)[component]
+        w = self.router(cond.detach(), mask) if weights is None else torch.as_tensor(weights, device=cond.device)
+        if w.shape != (cond.shape[0], self.num_components):
+            raise ValueError(f"weights: got shape {tuple(w.shape)}, expected (B={cond.shape[0]}, K={self.num_components})")
+        return lambda x, t: torch.einsum("bk,kb...->b...", w, self.component_eps(x, t, cond))
