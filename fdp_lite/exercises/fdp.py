@@ -1,0 +1,1 @@
+"""Exercise checks (see fdp_lite.exercises)."""
