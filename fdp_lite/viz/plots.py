@@ -1,0 +1,290 @@
+"""Plots with rerun: one recording (`rr.RecordingStream`) per figure, saved as build/plots/<name>.rrd.
+
+    fig = plots.scalars("loss", {"train": losses})   # log a line per series over a "step" timeline
+    fig.show()                                          # save the .rrd; in Jupyter, also draw it inline
+    plots.log_scalar(fig, "loss/val", 0.3, step=100)    # stream one more point into a figure
+
+A Figure remembers what was logged into it, so it can be saved or shown any number of times
+(rerun's notebook viewer drains the stream it shows; a Figure replays its log into a fresh one).
+Open a saved .rrd with the rerun viewer: `rerun build/plots/loss.rrd`.
+
+Environment: FDP_INLINE_PLOTS=0 makes show() only save and print the path, never embed the
+viewer (each embedded viewer adds tens of MB to a saved notebook; see `show`).
+"""
+import os
+import re
+import uuid
+import weakref
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("RERUN_NOTEBOOK_ASSET", "inline")  # before rerun is imported: offline viewer
+import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
+
+from ..paths import build_dir  # noqa: E402
+
+TIMELINE = "step"
+
+# A categorical palette (Tableau 10): series i gets PALETTE[i % 10].
+PALETTE = [
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+]
+
+# Viridis, sampled at 9 points; heatmaps interpolate between them.
+_VIRIDIS = np.array([
+    (68, 1, 84), (71, 44, 122), (59, 81, 139), (44, 113, 142), (33, 144, 141),
+    (39, 173, 129), (92, 200, 99), (170, 220, 50), (253, 231, 37),
+], dtype=np.float64)
+
+_FIGURES = weakref.WeakValueDictionary()  # id(recording stream) -> the Figure that owns it
+
+
+def new_figure(name):
+    """A fresh rerun recording for one figure: application id `name`, its own recording id.
+
+    Characters rerun does not allow in an application id (anything but letters, digits, '_'
+    and '-') become '_'.
+    """
+    return rr.RecordingStream(application_id=_app_id(name), recording_id=uuid.uuid4())
+
+
+def in_jupyter():
+    """True inside a Jupyter kernel (an IPython shell run by IPKernelApp), False elsewhere."""
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    shell = get_ipython()
+    return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
+
+
+def inline_enabled():
+    """Whether show() embeds the viewer in the notebook (FDP_INLINE_PLOTS, default "1")."""
+    return os.environ.get("FDP_INLINE_PLOTS", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+class Figure:
+    """One rerun recording plus the record of what was logged into it.
+
+    `.rec` is the stream to log into (through `.log`, `.columns` or `log_scalar`, so that the
+    figure can replay it); `.save()` writes build/plots/<name>.rrd; `.show()` saves and, in a
+    Jupyter kernel, draws the recording in the notebook.
+    """
+
+    def __init__(self, name, blueprint=None):
+        self.name = _check_name(name)
+        self.blueprint = blueprint
+        self.path = None
+        self._ops = []  # callables op(stream), replayed by save() and show()
+        self.rec = self._new_stream()
+
+    def _new_stream(self):
+        rec = new_figure(self.name)
+        _FIGURES[id(rec)] = self
+        return rec
+
+    def _apply(self, op):
+        op(self.rec)
+        self._ops.append(op)
+        return self
+
+    def log(self, entity, archetype, step=None, static=False):
+        """Log one archetype at `entity`, at `step` on the step timeline (or static)."""
+
+        def op(rec):
+            if step is None:
+                rec.reset_time()
+            else:
+                rec.set_time(TIMELINE, sequence=int(step))
+            rec.log(entity, archetype, static=static)
+
+        return self._apply(op)
+
+    def columns(self, entity, steps, columns):
+        """Send many rows at once: `columns` (e.g. rr.Scalars.columns(...)) at the given steps."""
+        steps = np.asarray(steps, dtype=np.int64)
+
+        def op(rec):
+            rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, sequence=steps)], columns=columns)
+
+        return self._apply(op)
+
+    def _replay(self, stream):
+        for op in self._ops:
+            op(stream)
+
+    def save(self, path=None):
+        """Write everything logged so far to `path` (default build/plots/<name>.rrd); return it."""
+        path = Path(path) if path is not None else build_dir("plots") / f"{_slug(self.name).replace('/', '_')}.rrd"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        out = rr.RecordingStream(application_id=_app_id(self.name), recording_id=self.rec.get_recording_id())
+        out.save(path, default_blueprint=self.blueprint)
+        self._replay(out)
+        out.flush()
+        out.disconnect()
+        self.path = path
+        return path
+
+    def show(self, width=None, height=None):
+        """Save the .rrd, then draw it in the notebook when running in a Jupyter kernel.
+
+        The figure's stream becomes the shown one, so points logged afterwards (log_scalar)
+        reach the live viewer. Display never breaks a run: on failure it prints why and the
+        path. With FDP_INLINE_PLOTS=0, or outside Jupyter, only the path is printed.
+        """
+        path = self.save()
+        if not (in_jupyter() and inline_enabled()):
+            print(f"rerun recording: {path}  (open with: rerun {path})")
+            return path
+        try:
+            stream = self._new_stream()
+            self._replay(stream)
+            stream.notebook_show(width=width, height=height, blueprint=self.blueprint)
+            self.rec = stream
+        except Exception as exc:  # a viewer that cannot be drawn must not stop the notebook
+            print(f"(could not draw the rerun viewer here: {type(exc).__name__}: {exc})")
+            print(f"rerun recording: {path}  (open with: rerun {path})")
+        return path
+
+    def __repr__(self):
+        return f"Figure({self.name!r}, {len(self._ops)} log calls, saved={str(self.path) if self.path else None})"
+
+
+def scalars(name, series, steps=None):
+    """Line plot: `series` maps label -> 1D sequence, drawn over the "step" timeline.
+
+    `steps` (optional) gives the step of each value: one sequence for all series, or a dict
+    label -> sequence; by default 0, 1, 2, ...
+    """
+    if not isinstance(series, dict) or not series:
+        raise ValueError(f"series: got {type(series).__name__}, expected a non-empty dict label -> 1D sequence")
+    fig = Figure(name, blueprint=rrb.Blueprint(rrb.TimeSeriesView(origin="/", name=str(name)), collapse_panels=True))
+    for i, (label, values) in enumerate(series.items()):
+        values = _as_array(values, f"series[{label!r}]", ndim=1)
+        s = steps.get(label) if isinstance(steps, dict) else steps
+        s = np.arange(len(values)) if s is None else _as_array(s, f"steps for {label!r}", ndim=1)
+        if len(s) != len(values):
+            raise ValueError(f"steps for {label!r}: got {len(s)} steps, expected one per value ({len(values)})")
+        entity = _slug(label)
+        fig.log(entity, rr.SeriesLines(names=str(label), colors=[PALETTE[i % len(PALETTE)]]), static=True)
+        fig.columns(entity, s, rr.Scalars.columns(scalars=values.astype(np.float64)))
+    return fig
+
+
+def log_scalar(rec, name, value, step):
+    """Stream one value into series `name` of a figure at `step` (e.g. a loss from a training loop).
+
+    `rec` is a Figure, or the `.rec` of one (then the figure keeps the value for save/show);
+    a bare RecordingStream is logged into directly.
+    """
+    value = float(value)
+    fig = rec if isinstance(rec, Figure) else _FIGURES.get(id(rec))
+    if fig is None:
+        if not isinstance(rec, rr.RecordingStream):
+            raise ValueError(f"rec: got {type(rec).__name__}, expected a Figure or a rerun RecordingStream")
+        rec.set_time(TIMELINE, sequence=int(step))
+        rec.log(_slug(name), rr.Scalars(value))
+        return rec
+    return fig.log(_slug(name), rr.Scalars(value), step=step)
+
+
+def points2d(name, clouds, radii=None):
+    """Scatter plot: `clouds` maps label -> (N, 2) array; each cloud gets its own colour."""
+    if not isinstance(clouds, dict) or not clouds:
+        raise ValueError(f"clouds: got {type(clouds).__name__}, expected a non-empty dict label -> (N, 2) array")
+    fig = Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
+    arrays = {label: _as_array(xy, f"clouds[{label!r}]", ndim=2, cols=2) for label, xy in clouds.items()}
+    if radii is None:  # about 1/200 of the plot's size
+        span = np.ptp(np.concatenate(list(arrays.values())), axis=0).max() if any(len(a) for a in arrays.values()) else 1.0
+        radii = 0.005 * (span if span > 0 else 1.0)
+    for i, (label, xy) in enumerate(arrays.items()):
+        # drawn with y negated: rerun's 2D view points y down, like an image; a plot points it up
+        fig.log(_slug(label), rr.Points2D(xy * [1.0, -1.0], radii=radii, colors=[PALETTE[i % len(PALETTE)]]), static=True)
+    return fig
+
+
+def heatmap(name, grid, extent=None):
+    """A 2D array as a colour image (viridis: low = dark purple, high = yellow).
+
+    grid[i, j] is row i, column j; with `extent` = (xmin, xmax, ymin, ymax) the rows are taken
+    as increasing y and drawn bottom-up, as in a plot, and the extent is noted beside it.
+    """
+    grid = _as_array(grid, "grid", ndim=2)
+    if extent is not None:
+        extent = tuple(float(v) for v in extent)
+        if len(extent) != 4:
+            raise ValueError(f"extent: got {len(extent)} numbers, expected 4: (xmin, xmax, ymin, ymax)")
+        grid = grid[::-1]
+    finite = grid[np.isfinite(grid)]
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    fig = Figure(name, blueprint=rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial2DView(origin="/image", name=str(name)),
+                       rrb.TextDocumentView(origin="/info", name="scale"), column_shares=[4, 1]),
+        collapse_panels=True))
+    fig.log("image", rr.Image(colormap(grid, lo, hi), magnification_filter="Nearest"), static=True)
+    note = f"value range: {lo:.4g} (dark purple) to {hi:.4g} (yellow)\nshape: {grid.shape[0]} x {grid.shape[1]}"
+    if extent is not None:
+        note += f"\nx: {extent[0]:.4g} .. {extent[1]:.4g} (left to right)\ny: {extent[2]:.4g} .. {extent[3]:.4g} (bottom to top)"
+    fig.log("info", rr.TextDocument(note), static=True)
+    return fig
+
+
+def bars(name, values, labels=None):
+    """Bar chart of `values` (1D), with `labels` naming each bar (listed in a text panel)."""
+    values = _as_array(values, "values", ndim=1)
+    if labels is not None and len(labels) != len(values):
+        raise ValueError(f"labels: got {len(labels)} labels, expected one per value ({len(values)})")
+    fig = Figure(name, blueprint=rrb.Blueprint(
+        rrb.Horizontal(rrb.BarChartView(origin="/bars", name=str(name)),
+                       rrb.TextDocumentView(origin="/labels", name="bars"), column_shares=[3, 1]),
+        collapse_panels=True))
+    fig.log("bars", rr.BarChart(values.astype(np.float64), color=PALETTE[0]), static=True)
+    labels = [str(i) for i in range(len(values))] if labels is None else [str(x) for x in labels]
+    text = "\n".join(f"{i}: {lab} = {v:.4g}" for i, (lab, v) in enumerate(zip(labels, values)))
+    fig.log("labels", rr.TextDocument(text), static=True)
+    return fig
+
+
+def colormap(grid, lo=None, hi=None):
+    """Map a 2D array to an (H, W, 3) uint8 viridis image; NaN/inf become black."""
+    grid = np.asarray(grid, dtype=np.float64)
+    lo = np.nanmin(grid) if lo is None else lo
+    hi = np.nanmax(grid) if hi is None else hi
+    t = (grid - lo) / (hi - lo) if hi > lo else np.zeros_like(grid)
+    t = np.clip(np.nan_to_num(t, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0) * (len(_VIRIDIS) - 1)
+    i = np.minimum(t.astype(int), len(_VIRIDIS) - 2)
+    frac = (t - i)[..., None]
+    rgb = _VIRIDIS[i] * (1 - frac) + _VIRIDIS[i + 1] * frac
+    rgb[~np.isfinite(grid)] = 0
+    return rgb.round().astype(np.uint8)
+
+
+def _as_array(x, argname, ndim, cols=None):
+    """x as a float array of the expected shape, or a ValueError naming argname, got and expected."""
+    want = {1: "a 1D sequence (N,)", 2: f"an (N, {cols}) array" if cols else "a 2D array (H, W)"}[ndim]
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{argname}: got {type(x).__name__} that is not numeric ({exc}), expected {want}") from None
+    if a.ndim != ndim or (cols is not None and a.shape[1] != cols):
+        raise ValueError(f"{argname}: got an array of shape {a.shape}, expected {want}")
+    return a
+
+
+def _app_id(name):
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", str(name)).strip("_") or "figure"
+
+
+def _check_name(name):
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"name: got {name!r}, expected a non-empty string")
+    return name
+
+
+def _slug(text):
+    """A safe entity path / file name part: letters, digits, '_', '-', '.'; '/' kept as a separator."""
+    parts = [re.sub(r"[^A-Za-z0-9_.-]+", "_", p).strip("_") or "_" for p in str(text).split("/")]
+    return "/".join(parts)

@@ -1,0 +1,299 @@
+"""3D scenes with meshcat: primitives, lines, animations, MuJoCo models, offline HTML.
+
+    vis = scene3d.viewer(reset=True)              # one meshcat server per process, reused
+    paths = scene3d.mujoco_scene(vis, model, data)  # every visible geom, posed from data
+    frames = scene3d.mujoco_pose_frames(model, qpos_list)
+    scene3d.animate(vis, frames, fps=30)
+    scene3d.export_html(vis, "drop")              # build/meshcat/drop.html, works offline
+
+meshcat runs a small server in a subprocess; `static_html()` asks it for a self-contained page
+(the viewer's JavaScript inlined, ~0.9 MB). Never call `vis.wait()` headless: it blocks until a
+browser connects. Colours are (r, g, b) or (r, g, b, a) in [0, 1], or a 0xRRGGBB int.
+"""
+import contextlib
+import io
+import warnings
+
+import numpy as np
+
+with warnings.catch_warnings():  # meshcat 0.3.2 imports zmq's deprecated ioloop module
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import meshcat
+    import meshcat.geometry as g
+    from meshcat.animation import Animation
+
+from ..paths import build_dir
+
+_VIS = None
+
+# MuJoCo geom type ids (mujoco.mjtGeom), spelled out so this module imports without mujoco.
+PLANE, HFIELD, SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH = 0, 1, 2, 3, 4, 5, 6, 7
+WORLD_PLANE_SIZE = 5.0  # half-size drawn for an infinite MuJoCo plane (size 0), metres
+
+
+def viewer(reset=False, quiet=True):
+    """The process's meshcat Visualizer, started on first use (server subprocess) and reused.
+
+    reset=True deletes what earlier cells drew. The server's URL is `vis.url()`.
+    """
+    global _VIS
+    alive = _VIS is not None and getattr(_VIS.window, "server_proc", None) is not None \
+        and _VIS.window.server_proc.poll() is None
+    if not alive:
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out) if quiet else contextlib.nullcontext():
+            _VIS = meshcat.Visualizer()
+    elif reset:
+        _VIS.delete()
+        _VIS.set_animation(Animation(), play=False)
+    return _VIS
+
+
+def rgba_to_material(color=(0.6, 0.6, 0.6, 1.0), kind=g.MeshLambertMaterial):
+    """A meshcat material for a colour (see module docstring for accepted forms)."""
+    hexcolor, opacity = _hex_and_alpha(color)
+    return kind(color=hexcolor, opacity=opacity)
+
+
+def box(vis, path, size, color=(0.6, 0.6, 0.6), pose=None):
+    """A box with full side lengths `size` = (x, y, z), centred at its frame."""
+    size = _floats(size, "size", 3)
+    return _place(vis, path, g.Box(size), color, pose)
+
+
+def sphere(vis, path, radius, color=(0.6, 0.6, 0.6), pose=None):
+    return _place(vis, path, g.Sphere(float(radius)), color, pose)
+
+
+def ellipsoid(vis, path, radii, color=(0.6, 0.6, 0.6), pose=None):
+    return _place(vis, path, g.Ellipsoid(_floats(radii, "radii", 3)), color, pose)
+
+
+def cylinder(vis, path, radius, length, color=(0.6, 0.6, 0.6), pose=None):
+    """A cylinder along its frame's z axis (MuJoCo's convention; three.js uses y), centred."""
+    return _place(vis, path, _ZCylinder(float(length), float(radius)), color, pose)
+
+
+def capsule(vis, path, radius, length, color=(0.6, 0.6, 0.6), pose=None):
+    """A capsule along z: a cylinder of `length` (between the caps' centres) and two spheres."""
+    radius, length = float(radius), float(length)
+    node = vis[path]
+    _place(node, "body", _ZCylinder(length, radius), color)
+    for end, z in (("cap_top", length / 2), ("cap_bottom", -length / 2)):
+        _place(node, end, g.Sphere(radius), color, _translation([0, 0, z]))
+    node.set_transform(np.eye(4) if pose is None else _pose(pose))
+    return node
+
+
+def mesh(vis, path, vertices, faces, color=(0.6, 0.6, 0.6), pose=None):
+    """A triangle mesh: vertices (N, 3), faces (M, 3) vertex indices."""
+    vertices = np.asarray(vertices, dtype=np.float32)
+    faces = np.asarray(faces, dtype=np.uint32)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices: got shape {vertices.shape}, expected (N, 3)")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"faces: got shape {faces.shape}, expected (M, 3)")
+    return _place(vis, path, g.TriangularMeshGeometry(vertices, faces), color, pose)
+
+
+def polyline(vis, path, points, color=(0.9, 0.2, 0.2), linewidth=2.0):
+    """A line through `points` (N, 3), e.g. an end-effector trajectory.
+
+    (Most browsers draw WebGL lines 1 pixel wide whatever `linewidth` says.)
+    """
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+        raise ValueError(f"points: got shape {pts.shape}, expected (N, 3) with N >= 2")
+    hexcolor, opacity = _hex_and_alpha(color)
+    geometry = g.PointsGeometry(np.ascontiguousarray(pts.T))  # meshcat wants 3 x N float32
+    material = g.LineBasicMaterial(color=hexcolor, opacity=opacity, linewidth=float(linewidth))
+    node = vis[path]
+    node.set_object(g.Line(geometry, material))
+    return node
+
+
+def set_pose(vis, path, pose):
+    """Move `path` to a 4x4 transform (or a 3-vector position)."""
+    vis[path].set_transform(_pose(pose))
+
+
+def animate(vis, frames, fps=30, play=True, repetitions=1):
+    """Play `frames` (a list of dicts path -> 4x4 transform, one dict per frame) in the viewer.
+
+    Paths are relative to `vis`, as given to the drawing functions. The animation is stored in
+    the scene, so export_html afterwards keeps it (the page has play/pause controls).
+    """
+    if not isinstance(frames, (list, tuple)) or not frames:
+        raise ValueError(f"frames: got {type(frames).__name__}, expected a non-empty list of dicts path -> 4x4 transform")
+    anim = Animation(default_framerate=fps)
+    for i, frame in enumerate(frames):
+        if not isinstance(frame, dict):
+            raise ValueError(f"frames[{i}]: got {type(frame).__name__}, expected a dict path -> 4x4 transform")
+        with anim.at_frame(vis, i) as at:
+            for path, pose in frame.items():
+                at[path].set_transform(_pose(pose))
+    vis.set_animation(anim, play=play, repetitions=repetitions)
+    return anim
+
+
+def export_html(vis, name):
+    """Write the current scene (and its animation) as build/meshcat/<name>.html; return the path.
+
+    The page is self-contained: open it in a browser with no server and no network.
+    """
+    path = build_dir("meshcat") / f"{name}.html"
+    path.write_text(vis.static_html(), encoding="utf-8")
+    return path
+
+
+def show(vis, height=400):
+    """In a notebook, an inline static snapshot of the scene (an IPython HTML object, ~0.9 MB);
+    elsewhere, or with FDP_INLINE_PLOTS=0, print the server URL and return None."""
+    from .plots import in_jupyter, inline_enabled
+
+    if in_jupyter() and inline_enabled():
+        return vis.render_static(height=height)
+    print(f"meshcat scene: {vis.url()}")
+    return None
+
+
+# ---------------------------------------------------------------- MuJoCo
+
+
+def geom_name(model, i, prefix="mujoco"):
+    """The meshcat path of geom i: <prefix>/<geom name> (or geom<i> when it has none)."""
+    name = model.geom(i).name or f"geom{i}"
+    return f"{prefix}/{name.replace('/', '_')}"
+
+
+def geom_rgba(model, i):
+    """A geom's colour: its material's rgba when it has a material and its own rgba is the default."""
+    rgba = np.array(model.geom_rgba[i], dtype=float)
+    matid = int(model.geom_matid[i])
+    if matid >= 0 and np.allclose(rgba, [0.5, 0.5, 0.5, 1.0]):
+        rgba = np.array(model.mat_rgba[matid], dtype=float)
+    return rgba
+
+
+def visible_geoms(model, groups=(0, 1, 2)):
+    """Ids of the geoms MuJoCo's viewer shows by default: in `groups`, not fully transparent,
+    of a type meshcat can draw (not height fields or SDFs)."""
+    drawable = (PLANE, SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH)
+    return [i for i in range(model.ngeom)
+            if int(model.geom_group[i]) in groups and geom_rgba(model, i)[3] > 0
+            and int(model.geom_type[i]) in drawable]
+
+
+def geom_pose(data, i):
+    """The 4x4 world transform of geom i from data.geom_xpos / data.geom_xmat."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.asarray(data.geom_xmat[i]).reshape(3, 3)
+    pose[:3, 3] = data.geom_xpos[i]
+    return pose
+
+
+def mujoco_scene(vis, model, data, prefix="mujoco", groups=(0, 1, 2)):
+    """Draw every visible geom of a MuJoCo model (box, sphere, capsule, cylinder, plane,
+    ellipsoid, mesh), posed from `data` (run mj_forward first) and coloured from its rgba.
+    Returns the list of meshcat paths drawn, one per geom."""
+    paths = []
+    for i in visible_geoms(model, groups):
+        kind, size, rgba = int(model.geom_type[i]), np.asarray(model.geom_size[i], dtype=float), geom_rgba(model, i)
+        path = geom_name(model, i, prefix)
+        c = tuple(rgba)
+        if kind == BOX:
+            box(vis, path, 2 * size, c)
+        elif kind == SPHERE:
+            sphere(vis, path, size[0], c)
+        elif kind == ELLIPSOID:
+            ellipsoid(vis, path, size, c)
+        elif kind == CYLINDER:
+            cylinder(vis, path, size[0], 2 * size[1], c)
+        elif kind == CAPSULE:
+            capsule(vis, path, size[0], 2 * size[1], c)
+        elif kind == PLANE:  # size 0 means infinite in MuJoCo; draw a finite thin slab
+            half = [s if s > 0 else WORLD_PLANE_SIZE for s in size[:2]]
+            box(vis, path, [2 * half[0], 2 * half[1], 1e-3], c)
+        elif kind == MESH:
+            m = int(model.geom_dataid[i])
+            v0, nv = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
+            f0, nf = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
+            mesh(vis, path, model.mesh_vert[v0:v0 + nv], model.mesh_face[f0:f0 + nf], c)
+        vis[path].set_transform(geom_pose(data, i))
+        paths.append(path)
+    return paths
+
+
+def mujoco_pose_frames(model, qpos_list, prefix="mujoco", groups=(0, 1, 2), moving_only=True):
+    """Animation frames for a rollout: one dict path -> 4x4 geom transform per qpos in `qpos_list`.
+
+    Each qpos is put into a scratch MjData and run through forward kinematics. With
+    moving_only, geoms welded to the world (floors, static props) are left out of the frames.
+    """
+    import mujoco
+
+    data = mujoco.MjData(model)
+    ids = visible_geoms(model, groups)
+    if moving_only:
+        moving = lambda i: int(model.body_weldid[model.geom_bodyid[i]]) != 0 \
+            or int(model.body_mocapid[model.geom_bodyid[i]]) >= 0
+        ids = [i for i in ids if moving(i)]
+    frames = []
+    for k, qpos in enumerate(qpos_list):
+        qpos = np.asarray(qpos, dtype=float)
+        if qpos.shape != (model.nq,):
+            raise ValueError(f"qpos_list[{k}]: got shape {qpos.shape}, expected ({model.nq},) = (model.nq,)")
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        frames.append({geom_name(model, i, prefix): geom_pose(data, i) for i in ids})
+    return frames
+
+
+# ---------------------------------------------------------------- helpers
+
+
+class _ZCylinder(g.Cylinder):
+    """meshcat's Cylinder turned so its axis is z (three.js cylinders run along y)."""
+
+    def intrinsic_transform(self):
+        return np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+
+
+def _place(vis, path, geometry, color, pose=None):
+    node = vis[path]
+    node.set_object(geometry, rgba_to_material(color))
+    if pose is not None:
+        node.set_transform(_pose(pose))
+    return node
+
+
+def _hex_and_alpha(color):
+    if isinstance(color, (int, np.integer)):
+        return int(color), 1.0
+    c = _floats(color, "color", None)
+    if len(c) not in (3, 4) or min(c) < 0 or max(c) > 1:
+        raise ValueError(f"color: got {color!r}, expected (r, g, b) or (r, g, b, a) in [0, 1], or a 0xRRGGBB int")
+    r, gr, b = (int(round(255 * x)) for x in c[:3])
+    return (r << 16) | (gr << 8) | b, (c[3] if len(c) == 4 else 1.0)
+
+
+def _floats(x, name, n):
+    vals = [float(v) for v in np.asarray(x, dtype=float).ravel()]
+    if n is not None and len(vals) != n:
+        raise ValueError(f"{name}: got {len(vals)} numbers, expected {n}")
+    return vals
+
+
+def _translation(xyz):
+    pose = np.eye(4)
+    pose[:3, 3] = xyz
+    return pose
+
+
+def _pose(pose):
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape == (3,):
+        return _translation(pose)
+    if pose.shape != (4, 4):
+        raise ValueError(f"pose: got shape {pose.shape}, expected a 4x4 transform or a 3-vector")
+    return pose

@@ -1,0 +1,193 @@
+"""fdp_lite.viz (rerun plots, meshcat scenes) and the notebook-00 exercise checks."""
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fdp_lite.exercises import tools as ex
+from fdp_lite.exercises._check import ExerciseError
+from fdp_lite.viz import plots
+
+
+@pytest.fixture(autouse=True)
+def build_in_tmp(tmp_path, monkeypatch):
+    """Every test writes its outputs under a fresh build root, not the repo's build/."""
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    return tmp_path / "build"
+
+
+def _rrd_ok(path):
+    data = path.read_bytes()
+    return len(data) > 100 and data[:4] == b"RRF2"
+
+
+# ------------------------------------------------------------------ rerun plots
+
+
+def test_scalars_figure_saves_a_nonempty_rrd(build_in_tmp):
+    fig = plots.scalars("loss curve", {"train": np.linspace(1, 0, 50), "val": np.linspace(1, 0.2, 50)})
+    path = fig.save()
+    assert path == build_in_tmp / "plots" / "loss_curve.rrd"
+    assert _rrd_ok(path)
+    size = path.stat().st_size
+    for step in range(50, 150):  # streamed points are kept and saved again
+        plots.log_scalar(fig.rec, "train", 0.01, step)
+    assert fig.save().stat().st_size > size
+
+
+def test_saved_rrd_verifies_with_the_rerun_cli(build_in_tmp):
+    venv_cli = Path(sys.executable).parent / "rerun"
+    cli = str(venv_cli) if venv_cli.exists() else shutil.which("rerun")
+    if cli is None:
+        pytest.skip("rerun CLI not on PATH")
+    path = plots.scalars("verify", {"x": [0.0, 1.0, 4.0]}, steps=[0, 10, 20]).save()
+    out = subprocess.run([cli, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+
+
+def test_show_outside_jupyter_saves_and_prints_the_path(capsys):
+    fig = plots.points2d("clouds", {"a": np.zeros((5, 2)), "b": np.ones((3, 2))})
+    path = fig.show()
+    assert _rrd_ok(path)
+    assert str(path) in capsys.readouterr().out
+
+
+def test_heatmap_and_bars_save(build_in_tmp):
+    grid = np.outer(np.arange(4), np.arange(6)).astype(float)
+    assert _rrd_ok(plots.heatmap("density", grid, extent=(-1, 1, -1, 1)).save())
+    assert _rrd_ok(plots.bars("success", [0.2, 0.9, 0.5], ["dp", "fdp", "moe"]).save())
+    rgb = plots.colormap(grid)
+    assert rgb.shape == (4, 6, 3) and rgb.dtype == np.uint8
+    assert tuple(rgb[0, 0]) == (68, 1, 84) and tuple(rgb[-1, -1]) == (253, 231, 37)  # viridis ends
+
+
+def test_points2d_rejects_a_wrong_shape_naming_argument_given_and_expected():
+    with pytest.raises(ValueError) as err:
+        plots.points2d("bad", {"good": np.zeros((4, 2)), "oops": np.zeros((5, 3))})
+    msg = str(err.value)
+    assert "clouds['oops']" in msg and "(5, 3)" in msg and "(N, 2)" in msg
+
+
+def test_scalars_rejects_mismatched_steps():
+    with pytest.raises(ValueError, match=r"steps for 'x'.*3 steps.*\(4\)"):
+        plots.scalars("bad", {"x": [1, 2, 3, 4]}, steps=[0, 1, 2])
+
+
+def test_log_scalar_into_a_bare_stream():
+    rec = plots.new_figure("bare")
+    assert plots.log_scalar(rec, "loss", 0.5, step=3) is rec
+
+
+# ------------------------------------------------------------------ meshcat
+
+MJCF = """
+<mujoco>
+  <asset>
+    <mesh name="tetra" vertex="0 0 0  0.1 0 0  0 0.1 0  0 0 0.1"/>
+  </asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="0 0 0.1"/>
+    <geom name="wall" type="box" pos="1 0 0.2" size="0.05 0.5 0.2"/>
+    <geom name="hidden" type="box" size="0.1 0.1 0.1" group="3"/>
+    <geom name="invisible" type="sphere" size="0.1" rgba="1 1 1 0"/>
+    <body name="thing" pos="0 0 0.5">
+      <freejoint/>
+      <geom name="ball" type="sphere" size="0.05" rgba="1 0 0 1"/>
+      <geom name="rod" type="capsule" fromto="0 0 0 0.2 0 0" size="0.02"/>
+      <geom name="can" type="cylinder" pos="0 0.1 0" size="0.03 0.05"/>
+      <geom name="egg" type="ellipsoid" pos="0 -0.1 0" size="0.03 0.04 0.05"/>
+      <geom name="tet" type="mesh" mesh="tetra" pos="0 0 0.1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def vis():
+    from fdp_lite.viz import scene3d
+
+    return scene3d.viewer(reset=True)
+
+
+@pytest.fixture(scope="module")
+def model_data():
+    mujoco = pytest.importorskip("mujoco")
+    model = mujoco.MjModel.from_xml_string(MJCF)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def test_export_html_is_self_contained(vis, build_in_tmp):
+    from fdp_lite.viz import scene3d
+
+    scene3d.box(vis, "test/box", [0.1, 0.2, 0.3], color=(0.2, 0.4, 0.8))
+    scene3d.sphere(vis, "test/ball", 0.05, color=(1, 0, 0), pose=[0, 0, 0.5])
+    scene3d.polyline(vis, "test/path", np.random.default_rng(0).normal(size=(20, 3)))
+    path = scene3d.export_html(vis, "selftest")
+    assert path == build_in_tmp / "meshcat" / "selftest.html"
+    html = path.read_text(encoding="utf-8")
+    assert len(html.encode()) > 100_000  # the viewer's JavaScript is inlined
+    assert not re.search(r"<script[^>]*\bsrc\s*=\s*[\"']?https?:", html, re.I)
+    assert "MeshCat.Viewer" in html
+    vis["test"].delete()
+
+
+def test_mujoco_scene_draws_each_visible_geom(vis, model_data):
+    from fdp_lite.viz import scene3d
+
+    model, data = model_data
+    paths = scene3d.mujoco_scene(vis, model, data, prefix="t")
+    names = ["floor", "wall", "ball", "rod", "can", "egg", "tet"]  # not the group-3 or transparent ones
+    assert paths == [f"t/{n}" for n in names]
+    ball = model.geom("ball").id
+    assert np.allclose(scene3d.geom_pose(data, ball)[:3, 3], [0, 0, 0.5])
+    vis["t"].delete()
+
+
+def test_mujoco_pose_frames_and_animation(vis, model_data):
+    from fdp_lite.viz import scene3d
+
+    model, data = model_data
+    qpos = np.tile(data.qpos, (5, 1))
+    qpos[:, 2] = np.linspace(0.5, 0.1, 5)
+    frames = scene3d.mujoco_pose_frames(model, qpos, prefix="t")
+    assert len(frames) == 5
+    assert sorted(frames[0]) == sorted(f"t/{n}" for n in ["ball", "rod", "can", "egg", "tet"])  # moving geoms
+    assert np.isclose(frames[-1]["t/ball"][2, 3], 0.1)
+    anim = scene3d.animate(vis, frames, fps=10, play=False)
+    assert len(anim.clips) == 5
+    with pytest.raises(ValueError, match=r"qpos_list\[0\].*expected \(7,\)"):
+        scene3d.mujoco_pose_frames(model, [np.zeros(3)])
+
+
+# ------------------------------------------------------------------ exercise checks
+
+
+def test_contact_time_check_accepts_the_reference():
+    assert ex.check_contact_time(ex.reference_contact_time) is True
+
+
+def test_contact_time_check_rejects_a_wrong_answer_with_a_hint():
+    with pytest.raises(ExerciseError, match="lowest point"):
+        ex.check_contact_time(lambda h0, r, g: np.sqrt(2 * h0 / g))  # forgot the radius
+    with pytest.raises(ExerciseError, match="raised ZeroDivisionError"):
+        ex.check_contact_time(lambda h0, r, g: 1 / 0)
+    with pytest.raises(ExerciseError, match="expected a number"):
+        ex.check_contact_time(lambda h0, r, g: "soon")
+
+
+def test_check_against_mujoco():
+    assert ex.check_against_mujoco(0.4401, 0.4400, 0.002) is True
+    with pytest.raises(ExerciseError, match="within 2 timesteps"):
+        ex.check_against_mujoco(0.44, 0.50, 0.002)
+
+
+def test_check_install_reports_rows():
+    rows = ex.check_install()
+    assert {r["package"] for r in rows} >= {"torch", "mujoco", "meshcat", "rerun-sdk"}
