@@ -10,8 +10,15 @@ meshcat runs a small server in a subprocess; `static_html()` asks it for a self-
 (the viewer's JavaScript inlined, ~0.9 MB). Never call `vis.wait()` headless: it blocks until a
 browser connects. Colours are (r, g, b) or (r, g, b, a) in [0, 1], or a 0xRRGGBB int.
 """
+import atexit
 import contextlib
 import io
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
 import warnings
 
 import numpy as np
@@ -32,21 +39,64 @@ WORLD_PLANE_SIZE = 5.0  # half-size drawn for an infinite MuJoCo plane (size 0),
 
 
 def viewer(reset=False, quiet=True):
-    """The process's meshcat Visualizer, started on first use (server subprocess) and reused.
+    """The process's meshcat Visualizer, started on first use and reused.
 
-    reset=True deletes what earlier cells drew. The server's URL is `vis.url()`.
+    The meshcat server runs in a subprocess that stops when this process exits, even when a
+    test harness kills the kernel (on Linux); `vis.url()` is its address for a browser.
+    reset=True deletes what earlier cells drew.
     """
     global _VIS
-    alive = _VIS is not None and getattr(_VIS.window, "server_proc", None) is not None \
-        and _VIS.window.server_proc.poll() is None
-    if not alive:
-        out = io.StringIO()
-        with contextlib.redirect_stdout(out) if quiet else contextlib.nullcontext():
-            _VIS = meshcat.Visualizer()
+    if _VIS is None or _SERVER is None or _SERVER.poll() is not None:
+        url = _start_server()
+        with contextlib.redirect_stdout(io.StringIO()) if quiet else contextlib.nullcontext():
+            _VIS = meshcat.Visualizer(zmq_url=url)
     elif reset:
         _VIS.delete()
         _VIS.set_animation(Animation(), play=False)
     return _VIS
+
+
+_SERVER = None  # the meshcat server subprocess
+
+
+def _start_server(timeout=30.0):
+    """Start `python -m meshcat.servers.zmqserver`; return its zmq URL once it prints it.
+
+    Unlike meshcat's own launcher, the server gets SIGTERM when its parent dies (Linux
+    prctl PR_SET_PDEATHSIG), so a killed kernel leaves no server behind; its output is drained
+    so that the pipe never fills.
+    """
+    global _SERVER
+    preexec = None
+    if sys.platform.startswith("linux"):
+        def preexec():
+            import ctypes
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+
+    cmd = [sys.executable, "-u", "-m", "meshcat.servers.zmqserver"]
+    _SERVER = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                               preexec_fn=preexec, text=True)
+    atexit.register(_stop_server, _SERVER)
+    deadline, seen = time.monotonic() + timeout, []
+    for line in _SERVER.stdout:
+        seen.append(line)
+        found = re.search(r"zmq_url=(tcp://\S+)", line)
+        if found:
+            threading.Thread(target=lambda out: [None for _ in out], args=(_SERVER.stdout,), daemon=True).start()
+            return found.group(1)
+        if time.monotonic() > deadline:
+            break
+    _stop_server(_SERVER)
+    raise RuntimeError("the meshcat server did not start; its output was:\n" + "".join(seen[-20:]))
+
+
+def _stop_server(proc):
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
 
 
 def rgba_to_material(color=(0.6, 0.6, 0.6, 1.0), kind=g.MeshLambertMaterial):
