@@ -1,0 +1,194 @@
+"""Denoisers, the four policies, the training loop and checkpoints: real properties, bad input."""
+import pytest
+import torch
+
+from fdp_lite.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
+from fdp_lite.nets import ConditionalUnet1D, FiLMResMLP, stack_members, take_member
+from fdp_lite.policies import PolicyConfig, Router, make_policy, match_params
+from fdp_lite.train import fit
+
+CFG = PolicyConfig(obs_dim=5, action_dim=3, width=32, depth=2, step_dim=16, unet_dims=(16, 32), router_hidden=32)
+
+
+def batch(b=8, cfg=CFG):
+    return {"obs": torch.randn(b, cfg.n_obs_steps, cfg.obs_dim), "action": torch.rand(b, cfg.horizon, cfg.action_dim) * 2 - 1}
+
+
+@pytest.mark.parametrize("cls,kw,shape", [
+    (FiLMResMLP, dict(in_dim=48, cond_dim=10, width=32, depth=2), (6, 48)),
+    (ConditionalUnet1D, dict(action_dim=3, cond_dim=10, down_dims=(16, 32, 64)), (6, 16, 3)),
+])
+def test_batched_members_equal_a_loop(cls, kw, shape):
+    torch.manual_seed(0)
+    nets = [cls(**kw) for _ in range(4)]
+    batched = stack_members(nets)
+    x, t, c = torch.randn(*shape), torch.randint(0, 100, (6,)), torch.randn(6, 10)
+    loop = torch.stack([n(x, t, c) for n in nets])
+    assert torch.allclose(batched(x, t, c), loop, atol=1e-5)
+    assert torch.allclose(take_member(batched, 3)(x, t, c), nets[3](x, t, c), atol=1e-6)
+
+
+def test_fdp_composed_eps_is_router_weighted_sum_of_components():
+    torch.manual_seed(0)
+    policy = make_policy("fdp", CFG)
+    b = batch()
+    cond = policy.features(b["obs"])
+    x, t = torch.randn(8, 16, 3), torch.randint(0, 100, (8,))
+    w = policy.router(cond)
+    singles = [take_member(policy.components, i) for i in range(4)]
+    by_hand = sum(w[:, i, None, None] * singles[i](x.flatten(1), t, cond).view(8, 16, 3) for i in range(4))
+    assert torch.allclose(policy.eps_fn(cond)(x, t), by_hand, atol=1e-5)
+    assert torch.allclose(w.sum(-1), torch.ones(8), atol=1e-6)
+    alone = policy.eps_fn(cond, component=2)(x, t)
+    assert torch.allclose(alone, singles[2](x.flatten(1), t, cond).view(8, 16, 3), atol=1e-5)
+
+
+def test_router_modes_and_masks():
+    torch.manual_seed(0)
+    f = torch.randn(7, 6)
+    soft = Router(6, 4, 16, "softmax")
+    w = soft(f, mask=[True, False, True, True])
+    assert (w[:, 1] == 0).all() and torch.allclose(w.sum(-1), torch.ones(7))
+    aff = Router(6, 4, 16, "affine")
+    assert torch.allclose(aff(f).sum(-1), torch.ones(7), atol=1e-5)
+    raw = Router(6, 4, 16, "raw", learn_temperature=False)
+    assert torch.allclose(raw(f), raw.net(f))
+
+
+@pytest.mark.parametrize("kind", ["dp", "fdp", "sdp", "mode"])
+def test_every_policy_has_the_interface(kind):
+    torch.manual_seed(0)
+    policy = make_policy(kind, CFG)
+    loss = policy.compute_loss(batch())
+    loss.backward()
+    assert loss.dim() == 0 and torch.isfinite(loss)
+    obs = torch.randn(3, 2, 5)
+    assert policy.sample(obs, sampler="ddpm", num_steps=5).shape == (3, 16, 3)
+    assert policy.predict_action(obs).shape == (3, 8, 3)
+
+
+def test_unet_fdp_trains_and_samples():
+    torch.manual_seed(0)
+    policy = make_policy("fdp", CFG.replace(net="unet"))
+    policy.compute_loss(batch()).backward()
+    assert policy.sample(torch.randn(2, 2, 5), num_steps=3).shape == (2, 16, 3)
+
+
+def test_mode_routes_on_noise_level_only():
+    torch.manual_seed(0)
+    policy = make_policy("mode", CFG).eval()
+    with torch.no_grad():
+        for g in policy.denoiser.gates:  # give the gates something to say
+            torch.nn.init.normal_(g.net[2].weight)
+        x, t = torch.randn(8, 48), torch.full((8,), 37)
+        policy.denoiser(x, t, torch.randn(8, 10))
+        gates = policy.denoiser.last_gates[0]
+    assert torch.allclose(gates, gates[:1].expand_as(gates))  # same step → same experts for any obs
+    assert ((gates > 0).sum(-1) == 2).all() and torch.allclose(gates.sum(-1), torch.ones(8))
+    assert policy.config.balance_weight == 0.01
+
+
+def test_sdp_picks_top2_of_4_by_observation():
+    torch.manual_seed(0)
+    policy = make_policy("sdp", CFG).eval()
+    with torch.no_grad():
+        for g in policy.denoiser.gates:
+            torch.nn.init.normal_(g.net[2].weight, std=3.0)
+        policy.denoiser(torch.randn(64, 48), torch.full((64,), 5), torch.randn(64, 10))
+    gates = policy.denoiser.last_gates[0]
+    assert ((gates > 0).sum(-1) == 2).all()
+    assert len({tuple((row > 0).tolist()) for row in gates}) > 1  # different observations, different experts
+
+
+def test_match_params_within_15_percent():
+    fdp = make_policy("fdp", CFG)
+    for kind in ("dp", "sdp", "mode"):
+        n = make_policy(kind, match_params(kind, CFG, fdp)).num_params()
+        assert abs(n - fdp.num_params()) / fdp.num_params() < 0.15, kind
+
+
+def test_training_beats_untrained_on_a_bimodal_task():
+    """FDP trained briefly puts its samples on the two modes y = ±0.5; untrained it does not."""
+    cfg = PolicyConfig(obs_dim=1, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1, width=64, depth=2,
+                       router_hidden=32)
+
+    def batch_fn(g):
+        c = torch.rand(256, 1, 1, generator=g) * 2 - 1
+        side = (torch.randint(0, 2, (256, 1, 1), generator=g) * 2 - 1).float()
+        return {"obs": c, "action": torch.cat([c, 0.5 * side], -1) + 0.03 * torch.randn(256, 1, 2, generator=g)}
+
+    def mode_error(policy):
+        obs = torch.full((400, 1, 1), 0.3)
+        a = policy.sample(obs, num_steps=10, generator=torch.Generator().manual_seed(1))[:, 0]
+        return ((a[:, 1].abs() - 0.5).abs().mean() + (a[:, 0] - 0.3).abs().mean()).item()
+
+    torch.manual_seed(0)
+    policy = make_policy("fdp", cfg)
+    before = mode_error(policy)
+    result = fit(policy, batch_fn, 400, lr=3e-3, progress=False)
+    after = mode_error(result.ema)
+    assert after < 0.1 < before, (before, after)
+    assert sum(result.losses[-40:]) < sum(result.losses[:40])
+
+
+def test_checkpoint_round_trip(tmp_path):
+    torch.manual_seed(0)
+    policy = make_policy("fdp", CFG)
+    policy.normalizer.fit(obs=torch.randn(100, 5) * 3, action=torch.randn(100, 3))
+    path = save_checkpoint(tmp_path / "p.pt", policy, extra={"note": "test"})
+    loaded = load_checkpoint(path)
+    obs = torch.randn(2, 2, 5)
+    g = lambda: torch.Generator().manual_seed(0)
+    assert torch.equal(loaded.sample(obs, generator=g()), policy.eval().sample(obs, generator=g()))
+    assert loaded.extra == {"note": "test"}
+
+
+# -- bad input: a clear error naming the argument, what was given and what was expected --------
+
+def test_wrong_observation_shape():
+    policy = make_policy("dp", CFG)
+    with pytest.raises(ValueError, match=r"obs: got shape \(3, 2, 4\), expected \(B, To=2, obs_dim=5\)"):
+        policy.sample(torch.randn(3, 2, 4))
+
+
+def test_wrong_action_shape():
+    policy = make_policy("fdp", CFG)
+    b = batch()
+    b["action"] = b["action"][:, :8]
+    with pytest.raises(ValueError, match=r"batch\['action'\]: got shape \(8, 8, 3\), expected \(B, H=16"):
+        policy.compute_loss(b)
+
+
+def test_nan_in_batch():
+    policy = make_policy("sdp", CFG)
+    b = batch()
+    b["obs"][0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"batch\['obs'\]: got 1 NaN/inf values, expected finite"):
+        policy.compute_loss(b)
+
+
+def test_unknown_router_mode():
+    with pytest.raises(ValueError, match=r"router_mode: got 'sparsemax', expected one of"):
+        CFG.replace(router_mode="sparsemax")
+    with pytest.raises(ValueError, match=r"mode: got 'sparsemax'"):
+        Router(4, 2, mode="sparsemax")
+
+
+def test_k_below_one():
+    with pytest.raises(ValueError, match=r"num_components: got 0, expected an integer K >= 1"):
+        CFG.replace(num_components=0)
+
+
+def test_checkpoint_of_another_format_version(tmp_path):
+    path = save_checkpoint(tmp_path / "p.pt", make_policy("dp", CFG))
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["format_version"] = FORMAT_VERSION + 1
+    torch.save(ckpt, path)
+    with pytest.raises(ValueError, match=rf"got format_version {FORMAT_VERSION + 1}, expected {FORMAT_VERSION}"):
+        load_checkpoint(path)
+
+
+def test_checkpoint_of_another_policy_kind(tmp_path):
+    path = save_checkpoint(tmp_path / "p.pt", make_policy("dp", CFG))
+    with pytest.raises(ValueError, match=r"kind: got a 'dp' checkpoint .* expected 'fdp'"):
+        load_checkpoint(path, kind="fdp")
