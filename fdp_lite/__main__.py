@@ -1,0 +1,46 @@
+"""Command line: python -m fdp_lite {course, bench}."""
+import argparse
+import json
+import sys
+
+from .budget import BUDGETS, DEFAULT
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m fdp_lite", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("course", help="execute every notebook in order into build/notebooks/")
+    p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
+    p.add_argument("--only", help="notebook prefixes, comma-separated (e.g. 02 or 01,03)")
+    p.add_argument("--dir", default=None, help="folder of notebooks (default: the course's notebooks/)")
+    p.add_argument("--inline-plots", action="store_true",
+                   help="embed rerun viewers in the executed notebooks (~23 MB each); default: .rrd files only")
+    p = sub.add_parser("bench", help="performance figures, measured side by side")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args(argv)
+
+    if args.command == "course":
+        from .course import NOTEBOOKS, run_course
+
+        try:
+            records = run_course(args.budget, args.only, args.inline_plots, args.dir or NOTEBOOKS)
+        except ValueError as e:
+            parser.error(str(e))
+        return 0 if all(r["status"] == "ok" for r in records) else 1
+    if args.command == "bench":
+        from . import bench
+
+        if args.repeats < 1:
+            parser.error(f"--repeats: got {args.repeats}, expected >= 1")
+        result = bench.run(repeats=args.repeats)
+        if args.json:
+            print(json.dumps(result, indent=2))
+        else:
+            for section in ("inference_ms_per_chunk", "train_step_ms_batch_256", "ratios", "targets"):
+                print(f"{section}: {json.dumps(result[section])}")
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

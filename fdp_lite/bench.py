@@ -1,0 +1,114 @@
+"""Performance figures, measured side by side in one run (these machines are noisy).
+
+FDP's K components run as one K-member network. This compares that with the same K
+components evaluated as a Python loop of K separate denoisers (same weights, same outputs),
+and FDP K=4 with DP made of one component of the same width.
+"""
+import platform
+import statistics
+import time
+
+import torch
+from torch import nn
+
+from .nets import take_member
+from .policies import FactorizedDiffusionPolicy, PolicyConfig, make_policy
+
+# an arm-task-sized policy: joints + object poses, 7-dim actions, the paper's windows
+BENCH_CONFIG = dict(obs_dim=32, action_dim=7, n_obs_steps=2, horizon=16, n_action_steps=8, width=256, depth=3,
+                    num_components=4, sampler="ddim", num_inference_steps=10)
+
+
+class LoopFDP(FactorizedDiffusionPolicy):
+    """FDP whose components are K separate networks called one after another."""
+
+    def __init__(self, fdp):
+        super().__init__(fdp.config)
+        self.load_state_dict(fdp.state_dict())
+        self.singles = nn.ModuleList(take_member(fdp.components, i) for i in range(fdp.num_components))
+        del self.components
+
+    @property
+    def num_components(self):
+        return len(self.singles)
+
+    def component_eps(self, x, t, cond):
+        return torch.stack([self.run_denoiser(net, x, t, cond) for net in self.singles])
+
+
+def _timer(fn):
+    def once():
+        start = time.perf_counter()
+        fn()
+        return time.perf_counter() - start
+    return once
+
+
+def _side_by_side(fns, repeats):
+    """Median seconds of each function, calls interleaved so drift hits all alike."""
+    for f in fns.values():
+        f()  # warm-up
+    times = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, f in fns.items():
+            times[k].append(_timer(f)())
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def _train_step(policy, params, batch):
+    opt = torch.optim.AdamW(params, lr=1e-4)
+
+    def step():
+        loss = policy.compute_loss(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return step
+
+
+def run(repeats=30, train_repeats=8, seed=0):
+    torch.manual_seed(seed)
+    cfg = PolicyConfig(**BENCH_CONFIG)
+    fdp = make_policy("fdp", cfg).eval()
+    loop = LoopFDP(fdp).eval()
+    dp = make_policy("dp", cfg).eval()
+    out = {"machine": {"python": platform.python_version(), "torch": torch.__version__,
+                       "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine()},
+           "config": BENCH_CONFIG,
+           "params": {"fdp": fdp.num_params(), "dp_one_component": dp.num_params()}}
+
+    # the two FDP implementations agree
+    obs = torch.randn(40, cfg.n_obs_steps, cfg.obs_dim)
+    a = fdp.sample(obs, generator=torch.Generator().manual_seed(1))
+    b = loop.sample(obs, generator=torch.Generator().manual_seed(1))
+    out["batched_vs_loop_max_abs_diff"] = (a - b).abs().max().item()
+
+    infer = {}
+    for batch in (1, 40):
+        o = obs[:batch]
+        fns = {"fdp_batched": lambda: fdp.predict_action(o), "fdp_loop": lambda: loop.predict_action(o)}
+        if batch == 1:
+            fns["dp_one_component"] = lambda: dp.predict_action(o)
+        infer[batch] = {k: v * 1e3 for k, v in _side_by_side(fns, repeats).items()}
+    out["inference_ms_per_chunk"] = {f"batch_{b}": {k: round(v, 3) for k, v in r.items()} for b, r in infer.items()}
+
+    batch = {"obs": torch.randn(256, cfg.n_obs_steps, cfg.obs_dim),
+             "action": torch.rand(256, cfg.horizon, cfg.action_dim) * 2 - 1}
+    fdp.train(), loop.train()
+    train = _side_by_side({"fdp_batched": _train_step(fdp, list(fdp.parameters()), batch),
+                           "fdp_loop": _train_step(loop, list(loop.parameters()), batch)}, train_repeats)
+    out["train_step_ms_batch_256"] = {k: round(v * 1e3, 2) for k, v in train.items()}
+
+    i1, i40 = infer[1], infer[40]
+    out["ratios"] = {
+        "loop_over_batched_inference_batch_1": round(i1["fdp_loop"] / i1["fdp_batched"], 2),
+        "loop_over_batched_inference_batch_40": round(i40["fdp_loop"] / i40["fdp_batched"], 2),
+        "loop_over_batched_train_batch_256": round(train["fdp_loop"] / train["fdp_batched"], 2),
+        "fdp_k4_over_dp_inference_batch_1": round(i1["fdp_batched"] / i1["dp_one_component"], 2),
+    }
+    r = out["ratios"]
+    out["targets"] = {
+        "batched >= 2.5x faster than loop at batch 1": r["loop_over_batched_inference_batch_1"] >= 2.5,
+        "FDP K=4 inference <= 1.5x one component at batch 1": r["fdp_k4_over_dp_inference_batch_1"] <= 1.5,
+    }
+    return out

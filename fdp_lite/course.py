@@ -1,0 +1,110 @@
+"""Run the course: execute every notebook in order into build/notebooks/, then print a summary.
+
+Each notebook runs in a fresh kernel with FDP_BUDGET (its step counts) and FDP_NOTEBOOK (its
+name, under which it records a headline number) set. A failing notebook is reported with the
+cell that failed, and makes the run exit non-zero.
+"""
+import json
+import os
+import time
+from pathlib import Path
+
+import nbformat
+from nbclient import NotebookClient
+from nbclient.exceptions import CellExecutionError, CellTimeoutError
+from tqdm.auto import tqdm
+
+from .budget import check
+from .paths import REPO, build_dir
+from .report import table
+
+NOTEBOOKS = REPO / "notebooks"
+CELL_TIMEOUT = {"fast": 300, "course": 3600, "full": None}
+
+
+def notebooks(only=None, directory=NOTEBOOKS):
+    """The course's notebooks in order; `only` keeps those whose name starts with one of the
+    comma-separated prefixes (e.g. '02' or '01,03')."""
+    found = sorted(Path(directory).glob("[0-9][0-9]_*.ipynb"))
+    if only:
+        prefixes = [p.strip() for p in str(only).split(",") if p.strip()]
+        found = [p for p in found if any(p.stem.startswith(x) for x in prefixes)]
+        if not found:
+            names = ", ".join(p.stem for p in sorted(Path(directory).glob("[0-9][0-9]_*.ipynb")))
+            raise ValueError(f"only: got {only!r}, expected a prefix of one of: {names}")
+    return found
+
+
+def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plots=False):
+    """Execute one notebook; returns a dict with name, seconds, status, headline, error."""
+    path = Path(path)
+    name = path.stem
+    out_dir = Path(out_dir) if out_dir else build_dir("notebooks")
+    headline_file = build_dir("headlines") / f"{name}.json"
+    headline_file.unlink(missing_ok=True)
+    nb = nbformat.read(path, as_version=4)
+    code_cells = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
+    # FDP_INLINE_PLOTS=0: a saved notebook would hold an empty ~23 MB rerun viewer per plot; the
+    # plots are saved as build/plots/*.rrd instead (open them with `rerun FILE.rrd`)
+    env = {"FDP_BUDGET": budget, "FDP_NOTEBOOK": name, "FDP_INLINE_PLOTS": "1" if inline_plots else "0",
+           "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)  # the kernel inherits this process's environment
+    client = NotebookClient(nb, timeout=CELL_TIMEOUT[budget], kernel_name="python3",
+                            resources={"metadata": {"path": str(path.parent)}})
+    if progress is not None:
+        progress.reset(total=len(code_cells))
+        progress.set_description(name)
+        client.on_cell_executed = lambda **kw: progress.update(1)
+    record = {"notebook": name, "seconds": 0.0, "status": "ok", "headline": "", "error": ""}
+    start = time.perf_counter()
+    try:
+        client.execute()
+    except (CellExecutionError, CellTimeoutError) as e:
+        record["status"] = "FAILED"
+        record["error"] = _describe_failure(nb, e)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    record["seconds"] = round(time.perf_counter() - start, 1)
+    nbformat.write(nb, out_dir / path.name)
+    if headline_file.exists():
+        h = json.loads(headline_file.read_text())
+        record["headline"] = f"{h['label']} = {h['text']}"
+    return record
+
+
+def _describe_failure(nb, exc):
+    for i, cell in enumerate(nb.cells):
+        for out in cell.get("outputs", []):
+            if out.get("output_type") == "error":
+                first = next((ln for ln in cell.source.splitlines() if ln.strip()), "")
+                return f"cell {i} (`{first.strip()[:60]}`): {out['ename']}: {out['evalue']}"
+    return f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
+
+
+def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOOKS):
+    """Execute the notebooks in order; print and save the summary table; return the records."""
+    check(budget)
+    paths = notebooks(only, directory)
+    records = []
+    overall = tqdm(paths, desc=f"course ({budget})", unit="notebook", position=0)
+    cells = tqdm(total=0, unit="cell", position=1, leave=False)
+    for path in overall:
+        overall.set_postfix_str(path.stem)
+        rec = run_notebook(path, budget, progress=cells, inline_plots=inline_plots)
+        records.append(rec)
+        if rec["status"] != "ok":
+            tqdm.write(f"{path.stem} failed at {rec['error']}")
+    cells.close()
+    print()
+    table([{k: r[k] for k in ("notebook", "seconds", "status", "headline")} for r in records],
+          title=f"fdp-course, budget '{budget}' — executed notebooks in {build_dir('notebooks')}")
+    for r in records:
+        if r["error"]:
+            print(f"\n{r['notebook']}: {r['error']}")
+    (build_dir() / "course_summary.json").write_text(json.dumps({"budget": budget, "notebooks": records}, indent=1))
+    return records
