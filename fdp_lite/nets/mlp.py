@@ -22,7 +22,7 @@ class FiLMResMLP(nn.Module):
         self.step = StepEncoder(step_dim, k)
         self.inp = BatchedLinear(in_dim, width, k)
         self.fc1 = nn.ModuleList(BatchedLinear(width, width, k) for _ in range(depth))
-        self.film = nn.ModuleList(BatchedLinear(step_dim + cond_dim, 2 * width, k) for _ in range(depth))
+        self.film = BatchedLinear(step_dim + cond_dim, 2 * width * depth, k)  # every block's FiLM at once
         self.fc2 = nn.ModuleList(BatchedLinear(width, width, k) for _ in range(depth))
         self.out = BatchedLinear(width, in_dim, k)
 
@@ -31,8 +31,9 @@ class FiLMResMLP(nn.Module):
         if cond is not None and cond.shape[-1] > 0:
             c = torch.cat([c, cond.expand(self.members, *cond.shape[-2:])], dim=-1)
         h = self.inp(x)
-        for fc1, film, fc2 in zip(self.fc1, self.film, self.fc2):
-            scale, shift = film(c).chunk(2, dim=-1)
+        films = self.film(c).chunk(2 * len(self.fc1), dim=-1)
+        for i, (fc1, fc2) in enumerate(zip(self.fc1, self.fc2)):
+            scale, shift = films[2 * i], films[2 * i + 1]
             z = fc1(F.mish(F.layer_norm(h, h.shape[-1:])))
             h = h + fc2(F.mish(z * (1 + scale) + shift))
         y = self.out(F.mish(F.layer_norm(h, h.shape[-1:])))
