@@ -77,7 +77,7 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
             if figure is not None:
                 from .viz.plots import log_scalar
 
-                log_scalar(figure.rec, "loss", value, step)
+                log_scalar(figure, "loss", value, step)
     model.eval()
     result.seconds = time.perf_counter() - start
     return result
