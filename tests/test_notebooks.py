@@ -31,7 +31,8 @@ def _write(directory, name, sources):
     nbformat.write(nb, directory / name)
 
 
-def test_a_failing_notebook_names_its_cell_and_fails_the_command(tmp_path, capsys):
+def test_a_failing_notebook_names_its_cell_and_fails_the_command(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
     _write(tmp_path, "01_good.ipynb", ["x = 1"])
     _write(tmp_path, "02_bad.ipynb", ["x = 1", "y = 2", "raise RuntimeError('boom')"])
     assert main(["course", "--budget", "fast", "--dir", str(tmp_path)]) == 1
