@@ -19,9 +19,8 @@ H = 1: `sample` returns obs (n, 1, 1) and action (n, 1, 2); `sample_given` retur
 conditional samples as points (n, 2), the format of `fdp_lite.toy2d.energy_distance`.
 
     obs, action = tasks2d.sample(512, generator)
-    policy = make_policy("fdp", tasks2d.config())
-    fit(policy, tasks2d.batch_fn(256), steps=2000)
-    tasks2d.evaluate(policy.ema)["mean"]        # mean energy distance over an observation grid
+    result = fit(make_policy("fdp", tasks2d.config()), tasks2d.batch_fn(256), steps=2000)
+    tasks2d.evaluate(result.ema)["mean"]        # mean energy distance over an observation grid
 """
 import math
 
