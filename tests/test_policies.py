@@ -100,6 +100,14 @@ def test_sdp_picks_top2_of_4_by_observation():
     assert len({tuple((row > 0).tolist()) for row in gates}) > 1  # different observations, different experts
 
 
+@pytest.mark.parametrize("kind", ["sdp", "mode"])
+def test_moe_policy_can_be_trained_twice(kind):
+    """fit deep-copies the model for its EMA: no graph tensor may stay on the module."""
+    policy = make_policy(kind, CFG)
+    for _ in range(2):
+        fit(policy, lambda g: batch(), 2, progress=False)
+
+
 def test_match_params_within_15_percent():
     fdp = make_policy("fdp", CFG)
     for kind in ("dp", "sdp", "mode"):

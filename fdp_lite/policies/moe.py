@@ -21,8 +21,10 @@ class MoEPolicy(Policy):
         return lambda x, t: self.run_denoiser(self.denoiser, x, t, cond)
 
     def aux_loss(self):
+        # take the live term and leave a detached copy: a module holding graph tensors can't be deep-copied
+        loss, self.denoiser.balance_loss = self.denoiser.balance_loss, self.denoiser.balance_loss.detach()
         w = self.config.balance_weight
-        return w * self.denoiser.balance_loss if w > 0 else 0.0
+        return w * loss if w > 0 else 0.0
 
 
 class SDPPolicy(MoEPolicy):
