@@ -27,7 +27,8 @@ LOG_2PI = math.log(2 * math.pi)
 
 __all__ = [
     "Distribution2D", "GaussianMixture", "Gaussian", "Bar", "ring_of_gaussians", "isotropic_gaussian",
-    "diagonal_gaussian", "product_of_gaussians", "GridDensity", "product_on_grid", "sample_grid",
+    "diagonal_gaussian", "product_of_gaussians", "GridDensity", "product_on_grid", "sample_grid", "diffuse_grid",
+    "total_variation",
     "energy_distance", "mmd", "nearest_mode_spread", "fraction_near", "composed_eps", "composed_energy", "score_from_eps",
     "constant_steps", "sigma2_steps", "ula_step", "mala_step", "sample_with_corrector", "points_batch_fn",
     "policy_eps_fn",
@@ -385,6 +386,46 @@ def sample_grid(density_grid, n, generator=None):
     return torch.stack([density_grid.xs[ix] + hx * jitter[:, 0], density_grid.ys[iy] + hy * jitter[:, 1]], dim=1)
 
 
+def diffuse_grid(density_grid, alpha_bar, lim=None, n=None):
+    """The exact forward-diffused density of a `GridDensity`: q(x) = Σ_cells p_cell N(x; √ᾱ c, (1-ᾱ) I).
+
+    Evaluated on a new n×n grid over `lim` (defaults: the source grid's), and renormalized there.
+    The Gaussian kernel is separable, so this is two matrix products.
+    """
+    if not isinstance(density_grid, GridDensity):
+        raise ValueError(f"density_grid: got {type(density_grid).__name__}, expected a GridDensity (from product_on_grid)")
+    ab = float(alpha_bar)
+    if not 0 < ab <= 1:
+        raise ValueError(f"alpha_bar: got {alpha_bar!r}, expected a number in (0, 1]")
+    ext = density_grid.extent if lim is None else _extent(lim)
+    n = len(density_grid.xs) if n is None else _count(n)
+    hx, hy = (ext[1] - ext[0]) / n, (ext[3] - ext[2]) / n
+    xs = ext[0] + hx * (torch.arange(n, dtype=torch.float64) + 0.5)
+    ys = ext[2] + hy * (torch.arange(n, dtype=torch.float64) + 0.5)
+    var = max(1 - ab, 1e-12)
+
+    def kernel(targets, sources):
+        d = targets[:, None] - math.sqrt(ab) * sources[None, :].double()
+        return torch.exp(-0.5 * d**2 / var) / math.sqrt(2 * math.pi * var)
+
+    q = kernel(ys, density_grid.ys) @ density_grid.probs().double() @ kernel(xs, density_grid.xs).T
+    mass = float(q.sum() * hx * hy)
+    if not mass > 0:
+        raise ValueError(f"lim: the window {ext} holds none of the diffused mass, expected it to cover the density")
+    return GridDensity((q / mass).float(), xs.float(), ys.float(), ext, math.log(mass))
+
+
+def total_variation(a, b):
+    """½ Σ |p_a - p_b| · cell_area between two `GridDensity`s on the same grid (0 = equal, 1 = disjoint)."""
+    for name, g in (("a", a), ("b", b)):
+        if not isinstance(g, GridDensity):
+            raise ValueError(f"{name}: got {type(g).__name__}, expected a GridDensity")
+    if a.density.shape != b.density.shape or a.extent != b.extent:
+        raise ValueError(f"b: got a {tuple(b.density.shape)} grid over {b.extent}, expected the grid of a: "
+                         f"{tuple(a.density.shape)} over {a.extent}")
+    return float(0.5 * (a.probs().double() - b.probs().double()).abs().sum())
+
+
 # ----------------------------------------------------------------------------------------------
 # sample-quality metrics (deterministic: no randomness inside)
 # ----------------------------------------------------------------------------------------------
@@ -501,7 +542,8 @@ def ula_step(x, eps_fn, t, schedule, step_size, generator=None):
     `step_size`: η (a number) or a callable t -> η.
     """
     eta = _step(step_size, t)
-    score = score_from_eps(eps_fn(x, t), t, schedule)
+    with torch.no_grad():
+        score = score_from_eps(eps_fn(x, t), t, schedule)
     z = torch.randn(x.shape, generator=generator, dtype=x.dtype)
     return x + eta * score + math.sqrt(2 * eta) * z
 

@@ -82,6 +82,18 @@ def test_product_on_grid_two_gaussians_matches_closed_form():
         assert torch.allclose(s.mean(0), exact.means[0], atol=5e-3)
 
 
+def test_diffuse_grid_matches_exact_diffused_mixture():
+    mix = T.GaussianMixture([[0.1, 0.2], [-0.3, 0.1]], stds=[0.05, 0.1], weights=[0.3, 0.7])
+    grid = T.product_on_grid([mix], lim=1.5, n=300)
+    for ab in (0.99, 0.5, 0.01):
+        a = T.diffuse_grid(grid, ab, lim=3.0, n=200)
+        b = T.product_on_grid([mix.diffused(ab)], lim=3.0, n=200)
+        assert T.total_variation(a, b) < 1e-3, ab
+    assert T.total_variation(grid, T.product_on_grid([T.Bar()], lim=1.5, n=300)) > 0.5
+    with pytest.raises(ValueError, match="expected the grid of a"):
+        T.total_variation(grid, T.product_on_grid([mix], lim=1.0, n=300))
+
+
 def test_diffused_mixture_score_matches_autograd():
     ring = T.ring_of_gaussians()
     sched = NoiseSchedule()
