@@ -37,7 +37,8 @@ def main(argv=None):
         if args.json:
             print(json.dumps(result, indent=2))
         else:
-            for section in ("inference_ms_per_chunk", "train_step_ms_batch_256", "ratios", "targets"):
+            for section in ("inference_ms_per_chunk", "denoiser_call_us_batch_1", "train_step_ms_batch_256", "ratios",
+                            "targets"):
                 print(f"{section}: {json.dumps(result[section])}")
         return 0
 

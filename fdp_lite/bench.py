@@ -92,6 +92,14 @@ def run(repeats=30, train_repeats=8, seed=0):
         infer[batch] = {k: v * 1e3 for k, v in _side_by_side(fns, repeats).items()}
     out["inference_ms_per_chunk"] = {f"batch_{b}": {k: round(v, 3) for k, v in r.items()} for b, r in infer.items()}
 
+    # one ε evaluation (no sampler around it): where the time of a denoising step goes
+    x, cond = torch.randn(1, cfg.horizon, cfg.action_dim), fdp.features(obs[:1])
+    with torch.no_grad():
+        calls = _side_by_side({"fdp_batched": lambda: fdp.component_eps(x, 50, cond),
+                               "fdp_loop": lambda: loop.component_eps(x, 50, cond),
+                               "dp_one_component": lambda: dp.run_denoiser(dp.denoiser, x, 50, cond)}, repeats * 10)
+    out["denoiser_call_us_batch_1"] = {k: round(v * 1e6, 1) for k, v in calls.items()}
+
     batch = {"obs": torch.randn(256, cfg.n_obs_steps, cfg.obs_dim),
              "action": torch.rand(256, cfg.horizon, cfg.action_dim) * 2 - 1}
     fdp.train(), loop.train()
@@ -105,6 +113,8 @@ def run(repeats=30, train_repeats=8, seed=0):
         "loop_over_batched_inference_batch_40": round(i40["fdp_loop"] / i40["fdp_batched"], 2),
         "loop_over_batched_train_batch_256": round(train["fdp_loop"] / train["fdp_batched"], 2),
         "fdp_k4_over_dp_inference_batch_1": round(i1["fdp_batched"] / i1["dp_one_component"], 2),
+        "loop_over_batched_denoiser_call_batch_1": round(calls["fdp_loop"] / calls["fdp_batched"], 2),
+        "fdp_k4_over_dp_denoiser_call_batch_1": round(calls["fdp_batched"] / calls["dp_one_component"], 2),
     }
     r = out["ratios"]
     out["targets"] = {

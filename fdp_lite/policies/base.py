@@ -32,21 +32,20 @@ class Policy(nn.Module):
 
     def check_obs(self, obs, name="obs"):
         c = self.config
-        obs = _as_float(obs, name, self.device)
-        if obs.dim() != 3 or obs.shape[1:] != (c.n_obs_steps, c.obs_dim):
-            raise ValueError(f"{name}: got shape {tuple(obs.shape)}, expected (B, To={c.n_obs_steps}, "
-                             f"obs_dim={c.obs_dim})")
-        _check_finite(obs, name)
-        return obs
+        return self._checked(obs, name, {"To": c.n_obs_steps, "obs_dim": c.obs_dim})
 
     def check_action(self, action, name="action"):
         c = self.config
-        action = _as_float(action, name, self.device)
-        if action.dim() != 3 or action.shape[1:] != (c.horizon, c.action_dim):
-            raise ValueError(f"{name}: got shape {tuple(action.shape)}, expected (B, H={c.horizon}, "
-                             f"action_dim={c.action_dim})")
-        _check_finite(action, name)
-        return action
+        return self._checked(action, name, {"H": c.horizon, "action_dim": c.action_dim})
+
+    def _checked(self, x, name, dims):
+        """x as a finite float tensor of shape (B, *dims.values()), or a ValueError saying why not."""
+        x = _as_float(x, name, self.device)
+        if x.dim() != 3 or tuple(x.shape[1:]) != tuple(dims.values()):
+            expected = ", ".join(f"{k}={v}" for k, v in dims.items())
+            raise ValueError(f"{name}: got shape {tuple(x.shape)}, expected (B, {expected})")
+        _check_finite(x, name)
+        return x
 
     def features(self, obs):
         """Observation features the denoisers are conditioned on: normalized, flattened (B, To·Do)."""
