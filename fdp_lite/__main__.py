@@ -18,6 +18,7 @@ def main(argv=None):
     p = sub.add_parser("bench", help="performance figures, measured side by side")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--width", type=int, default=None, help="component width (default 256)")
     args = parser.parse_args(argv)
 
     if args.command == "course":
@@ -33,7 +34,9 @@ def main(argv=None):
 
         if args.repeats < 1:
             parser.error(f"--repeats: got {args.repeats}, expected >= 1")
-        result = bench.run(repeats=args.repeats)
+        if args.width is not None and args.width < 8:
+            parser.error(f"--width: got {args.width}, expected >= 8")
+        result = bench.run(repeats=args.repeats, width=args.width)
         if args.json:
             print(json.dumps(result, indent=2))
         else:

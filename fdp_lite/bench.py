@@ -66,15 +66,15 @@ def _train_step(policy, params, batch):
     return step
 
 
-def run(repeats=30, train_repeats=8, seed=0):
+def run(repeats=30, train_repeats=8, seed=0, width=None):
     torch.manual_seed(seed)
-    cfg = PolicyConfig(**BENCH_CONFIG)
+    cfg = PolicyConfig(**{**BENCH_CONFIG, **({"width": width} if width else {})})
     fdp = make_policy("fdp", cfg).eval()
     loop = LoopFDP(fdp).eval()
     dp = make_policy("dp", cfg).eval()
     out = {"machine": {"python": platform.python_version(), "torch": torch.__version__,
                        "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine()},
-           "config": BENCH_CONFIG,
+           "config": {**BENCH_CONFIG, "width": cfg.width},
            "params": {"fdp": fdp.num_params(), "dp_one_component": dp.num_params()}}
 
     # the two FDP implementations agree
