@@ -1,4 +1,4 @@
-"""Command line: python -m fdp_lite {course, bench}."""
+"""Command line: python -m fdp_lite {course, bench, tasks, collect, eval, render}."""
 import argparse
 import json
 import sys
@@ -19,7 +19,35 @@ def main(argv=None):
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--width", type=int, default=None, help="component width (default 256)")
+    # the arm tasks (dm_control): each command's work lives in fdp_lite.envs.commands
+    p = sub.add_parser("tasks", help="list the arm tasks with their split and sizes")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("collect", help="record scripted-expert demonstrations of one task")
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="demonstration file to write (.npz)")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("eval", help="success rates of a checkpoint (or 'expert') on arm tasks, batched")
+    p.add_argument("--checkpoint", required=True, help="a policy checkpoint, or 'expert' for the scripted experts")
+    p.add_argument("--tasks", required=True, help="comma-separated task names")
+    p.add_argument("--episodes", type=int, default=40)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--video", default=None, help="write an mp4 of the first episodes to this folder")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("render", help="a meshcat replay of one expert episode, as offline HTML")
+    p.add_argument("--task", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="the .html file to write (under build/)")
     args = parser.parse_args(argv)
+
+    if args.command in ("tasks", "collect", "eval", "render"):
+        from .envs import commands
+
+        try:
+            return getattr(commands, args.command)(args)
+        except ValueError as e:
+            parser.error(str(e))
 
     if args.command == "course":
         from .course import NOTEBOOKS, run_course
