@@ -1,18 +1,23 @@
 """The arm-task commands of `python -m fdp_lite`: each takes the parsed arguments and returns an
-exit code; a ValueError becomes a usage error naming the bad argument."""
+exit code; a ValueError becomes a usage error naming the bad argument. The work lives with the
+module it belongs to."""
 
 
 def tasks(args):
-    raise NotImplementedError("tasks: written with the arm tasks")
+    from .registry import tasks_command
+    return tasks_command(args)
 
 
 def collect(args):
-    raise NotImplementedError("collect: written with fdp_lite.data")
+    from ..data import collect_command
+    return collect_command(args)
 
 
 def eval(args):  # noqa: A001 - the command's name
-    raise NotImplementedError("eval: written with fdp_lite.evaluate")
+    from ..evaluate import eval_command
+    return eval_command(args)
 
 
 def render(args):
-    raise NotImplementedError("render: written with the meshcat replay")
+    from ..viz.replay import render_command
+    return render_command(args)
