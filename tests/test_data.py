@@ -1,0 +1,166 @@
+"""Demonstration files, windows with Diffusion Policy's padding, the dataset and its normalizer."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fdp_lite import data
+from fdp_lite.__main__ import main
+from fdp_lite.normalizer import Normalizer
+from fdp_lite.policies import PolicyConfig, make_policy
+
+
+def hand_episode(T=20, Do=3, Da=2, base=0.0):
+    # obs[t] = (base + t, ...), action[t] = (base + 100 + t, ...): every frame says where it came from
+    t = np.arange(T, dtype=np.float32)[:, None]
+    return base + t + np.zeros((1, Do), np.float32), base + 100 + t + np.zeros((1, Da), np.float32)
+
+
+def make_demos(lengths=(20, 30), Do=3, Da=2):
+    eps = [hand_episode(T, Do, Da, base=1000 * i) for i, T in enumerate(lengths)]
+    return data.Demos(obs=np.concatenate([o for o, _ in eps]), action=np.concatenate([a for _, a in eps]),
+                      episode_ends=np.cumsum(lengths), tasks=["reach"] * len(lengths), modes=[0, 1][: len(lengths)],
+                      seeds=list(range(len(lengths))), metadata={"obs_layout": {"x": [0, Do]}})
+
+
+def test_windows_and_padding_on_a_hand_made_episode():
+    obs, action = hand_episode(T=20)
+    o, a = data.window_episode(obs, action, To=2, H=16, Ta=8)
+    assert len(o) == 20 - 16 + 2 + 8 - 1 == 13
+    assert o.shape == (13, 2, 3) and a.shape == (13, 16, 2)
+    # first window: starts at -1, the first frame repeated once as history
+    assert o[0, :, 0].tolist() == [0, 0]
+    assert a[0, :, 0].tolist() == [100, 100] + list(range(101, 115))
+    # the first executed action (index To-1) of the first window is action 0, with obs 0 current
+    assert a[0, 1, 0] == 100 and o[0, -1, 0] == 0
+    # last window: starts at T-H+Ta-1 = 11; its last executed action (index To-1+Ta-1 = 8) is the last action
+    assert o[-1, :, 0].tolist() == [11, 12]
+    assert a[-1, 8, 0] == 119
+    assert a[-1, :, 0].tolist() == list(range(111, 120)) + [119] * 7
+    # inside: windows are plain slices
+    assert a[5, :, 0].tolist() == list(range(104, 120))
+
+
+def test_short_episode_still_gives_padded_windows():
+    obs, action = hand_episode(T=3)
+    o, a = data.window_episode(obs, action)
+    assert len(o) == 1  # T - H + To + Ta - 1 < 1: one window, padded on both sides
+    assert o[0, :, 0].tolist() == [0, 0] and a[0, :, 0].tolist() == [100, 100, 101] + [102] * 13
+    assert (a[..., 0] >= 100).all() and (a[..., 0] <= 102).all()
+
+
+def test_window_arguments_are_checked():
+    obs, action = hand_episode(T=10)
+    with pytest.raises(ValueError, match="n_action_steps"):
+        data.window_episode(obs, action, To=2, H=8, Ta=8)
+    with pytest.raises(ValueError, match="obs, action"):
+        data.window_episode(obs, action[:5])
+
+
+def test_dataset_windows_stay_inside_their_episode_and_batches_have_the_right_shapes():
+    demos = make_demos((20, 30))
+    ds = data.SequenceDataset(demos, n_obs_steps=2, horizon=16, n_action_steps=8)
+    assert len(ds) == (20 - 16 + 9) + (30 - 16 + 9)
+    for i in range(len(ds)):
+        w = ds[i]
+        base = 1000 * int(ds.episode_of[i])
+        assert ((w["obs"] >= base) & (w["obs"] < base + 100)).all()
+        assert ((w["action"] >= base + 100) & (w["action"] < base + 200)).all()
+    # the dataset's windows are window_episode's, episode by episode
+    o, a = data.window_episode(*hand_episode(30, base=1000))
+    assert torch.equal(ds.gather(torch.arange(13, len(ds)))["action"], torch.as_tensor(a))
+    assert torch.equal(ds.gather(torch.arange(13, len(ds)))["obs"], torch.as_tensor(o))
+    batch = ds.batch_fn(64)(torch.Generator().manual_seed(0))
+    assert batch["obs"].shape == (64, 2, 3) and batch["action"].shape == (64, 16, 2)
+    assert batch["obs"].dtype == torch.float32
+    assert ds.policy_sizes() == {"obs_dim": 3, "action_dim": 2, "n_obs_steps": 2, "horizon": 16, "n_action_steps": 8}
+
+
+def test_normalizer_maps_the_data_to_minus_one_one_and_lives_in_the_policy():
+    rng = np.random.default_rng(0)
+    demos = make_demos((20, 30), Do=4, Da=7)
+    demos.obs[:] = rng.normal(3, 5, demos.obs.shape)
+    demos.action[:] = rng.uniform(-2, 7, demos.action.shape)
+    demos.obs[:, 2] = 1.5  # a constant dimension stays finite (mapped to 0)
+    policy = make_policy("dp", PolicyConfig(obs_dim=4, action_dim=7, width=16, depth=1))
+    data.fit_normalizer(policy, demos)
+    n = policy.normalizer
+    for name, x in (("obs", demos.obs), ("action", demos.action)):
+        y = n.normalize(torch.as_tensor(x), name)
+        assert torch.isfinite(y).all()
+        assert y.min() >= -1 - 1e-5 and y.max() <= 1 + 1e-5
+    y = n.normalize(torch.as_tensor(demos.action), "action")
+    assert torch.allclose(y.min(0).values, torch.full((7,), -1.0), atol=1e-5)
+    assert torch.allclose(y.max(0).values, torch.full((7,), 1.0), atol=1e-5)
+    assert "normalizer.action_scale" in policy.state_dict()  # saved with every checkpoint
+    with pytest.raises(ValueError, match="obs_dim"):
+        data.fit_normalizer(Normalizer(5, 7), demos)
+
+
+def test_demo_file_round_trip(tmp_path):
+    demos = make_demos((20, 30))
+    demos.ee_pos[:] = np.random.default_rng(0).normal(size=demos.ee_pos.shape)
+    path = data.save_demos(demos, tmp_path / "d.npz")
+    back = data.load_demos(path)
+    for k in ("obs", "action", "ee_pos", "episode_ends", "modes", "seeds"):
+        assert np.array_equal(getattr(back, k), getattr(demos, k)), k
+    assert back.tasks.tolist() == ["reach", "reach"]
+    assert back.metadata["obs_layout"] == {"x": [0, 3]} and back.metadata["obs_dim"] == 3
+    assert back.episode(1)["obs"].shape == (30, 3) and back.episode(1)["mode"] == 1
+    with np.load(path, allow_pickle=False) as f:  # loads with no pickle
+        assert str(f["format"]) == data.FORMAT and int(f["format_version"]) == data.FORMAT_VERSION
+    both = data.concat([back, back])
+    assert both.n_episodes == 4 and both.episode_ends[-1] == 100
+    assert data.SequenceDataset([path, path]).demos.n_episodes == 4
+
+
+def test_a_file_of_the_wrong_format_is_a_clear_error(tmp_path):
+    demos = make_demos((20,))
+    good = data.save_demos(demos, tmp_path / "good.npz")
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match=r"other\.npz.*got keys \['x'\], expected a 'fdp_lite.demos' file"):
+        data.load_demos(other)
+    with np.load(good) as f:
+        arrays = dict(f)
+    np.savez(tmp_path / "v9.npz", **{**arrays, "format_version": np.array(9)})
+    with pytest.raises(ValueError, match=r"v9\.npz: got format_version 9, expected 1"):
+        data.load_demos(tmp_path / "v9.npz")
+    np.savez(tmp_path / "fmt.npz", **{**arrays, "format": np.array("robomimic")})
+    with pytest.raises(ValueError, match=r"got format 'robomimic', expected 'fdp_lite.demos'"):
+        data.load_demos(tmp_path / "fmt.npz")
+    np.savez(tmp_path / "ends.npz", **{**arrays, "episode_ends": np.array([5, 3])})
+    with pytest.raises(ValueError, match="episode_ends"):
+        data.load_demos(tmp_path / "ends.npz")
+    (tmp_path / "text.npz").write_text("not a zip")
+    with pytest.raises(ValueError, match=r"text\.npz: got an unreadable file"):
+        data.load_demos(tmp_path / "text.npz")
+    with pytest.raises(FileNotFoundError, match="expected an existing demonstration file"):
+        data.load_demos(tmp_path / "missing.npz")
+
+
+def test_episodes_0_is_a_usage_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["collect", "--task", "reach", "--episodes", "0", "--out", str(tmp_path / "d.npz")])
+    assert e.value.code == 2
+    assert "--episodes: got 0, expected >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["collect", "--task", "nope", "--episodes", "1", "--out", str(tmp_path / "d.npz")])
+    assert e.value.code == 2
+    assert "task: got 'nope', expected one of" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["collect", "--task", "reach", "--episodes", "2", "--out", str(tmp_path / "d.txt")])
+
+
+def test_collect_writes_only_successful_episodes(tmp_path, capsys):
+    out = tmp_path / "reach.npz"
+    assert main(["collect", "--task", "reach", "--episodes", "3", "--seed", "0", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["episodes_tried"] == 3 and summary["successes"] >= 1
+    assert summary["expert_success_rate"] == summary["successes"] / 3
+    demos = data.load_demos(out)
+    assert demos.n_episodes == summary["successes"] and demos.n_transitions == summary["transitions"]
+    assert set(demos.tasks.tolist()) == {"reach"} and demos.obs_dim == 32 and demos.action_dim == 7
+    assert demos.metadata["obs_layout"]["arm_qpos"] == [0, 6]
+    assert np.isfinite(demos.ee_pos).all()
