@@ -39,7 +39,7 @@ from .registry import check_task  # noqa: E402
 
 CONTROL_DT = 0.04          # seconds per control step
 PHYSICS_DT = 0.004         # physics timestep (10 substeps per control step)
-MAX_STEPS = 150            # control steps per episode (6 s)
+MAX_STEPS = 200            # control steps per episode (8 s)
 ACTION_DIM = 7
 ARM_OFFSET = (0.0, 0.4, 0.0)
 BRICK_HALF = 0.02          # bricks are 4 cm cubes
@@ -194,7 +194,7 @@ class ArmEnv:
                                                            "place-high") else 0)
         pts = []
         while len(pts) < n:
-            p = rng.uniform((-0.14, -0.12), (0.14, 0.06))
+            p = rng.uniform((-0.14, -0.08), (0.14, 0.10))
             if all(np.linalg.norm(p - o) > 0.11 for o in pts):
                 pts.append(p)
         for i, c in enumerate(BRICKS[self.name]):
@@ -207,9 +207,11 @@ class ArmEnv:
         elif self.name.startswith("place-"):
             self.target_pos = np.array([pts[-1][0], pts[-1][1], PEDESTAL_HEIGHT[self.name]])
         elif self.name == "reach":
-            self.target_pos = rng.uniform((-0.14, -0.12, 0.06), (0.14, 0.08, 0.25))
+            self.target_pos = rng.uniform((-0.14, -0.08, 0.06), (0.14, 0.10, 0.25))
         if self._target_mocap is not None:
-            d.mocap_pos[self._target_mocap] = self.target_pos
+            # the pad / pedestal body stands on the table; the reach marker sits at the target
+            d.mocap_pos[self._target_mocap] = (self.target_pos if self.name == "reach"
+                                               else self.target_pos * (1, 1, 0))
         mujoco.mj_forward(m, d)
         self.t = 0
         self.success = False
