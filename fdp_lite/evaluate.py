@@ -1,0 +1,266 @@
+"""Success rates on the arm tasks, with 95% Wilson intervals, evaluated in batch.
+
+    result = evaluate(policy, "cube-red", episodes=40, seed=1000)    # a fdp_lite Policy
+    result = evaluate("expert", "cube-red", episodes=40, seed=1000)  # the scripted experts
+
+`evaluate` runs the N episodes' environments in lockstep: episode i is `make_env(task)` reset
+with seed + i, and every control chunk makes ONE policy call for all live episodes (the stacked
+observation histories, (B, To, Do)), whose Ta actions each live environment then executes.
+Episodes that end (success or time limit) drop out of the batch. The policy's history of To
+observations starts with the first observation repeated, as in training (Diffusion Policy's
+padding). The experts go through the same loop, one action per step.
+
+`evaluate_sequential` plays the same episodes one at a time (a policy call per chunk per
+episode); with a deterministic agent both give identical results. Policy sampling noise comes
+from a torch generator seeded with `seed`, so a run is reproducible, but the batched and
+sequential runs draw different noise for a stochastic policy.
+"""
+import json
+import math
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def wilson_interval(successes, n, z=1.96):
+    """The Wilson score interval (low, high) for `successes` out of `n` (95% for z = 1.96)."""
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n: got {n!r}, expected an integer >= 1")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes: got {successes!r}, expected 0 <= successes <= n={n}")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == n else min(1.0, centre + half)
+    return low, high
+
+
+# -- agents: what the evaluator asks for each chunk -----------------------------------------------
+class PolicyAgent:
+    """A fdp_lite policy, with a To-step observation history per episode."""
+
+    def __init__(self, policy, seed=0):
+        self.policy = policy.eval()
+        c = policy.config
+        self.To, self.Ta = c.n_obs_steps, c.n_action_steps
+        self.generator = torch.Generator(device=policy.device).manual_seed(seed)
+        self.history = {}
+
+    def check(self, env, task):
+        c = self.policy.config
+        if c.obs_dim != env.obs_dim or c.action_dim != env.action_dim:
+            raise ValueError(f"checkpoint: got a policy with obs_dim {c.obs_dim}, action_dim {c.action_dim}, "
+                             f"expected obs_dim {env.obs_dim}, action_dim {env.action_dim} for task {task!r}")
+
+    def reset(self, i, env, obs):
+        self.history[i] = deque([np.asarray(obs, np.float32)] * self.To, maxlen=self.To)
+
+    def observe(self, i, obs):
+        self.history[i].append(np.asarray(obs, np.float32))
+
+    def plan(self, live, envs):
+        """(B, Ta, Da) actions for the live episodes, from one policy call."""
+        obs = torch.as_tensor(np.stack([np.stack(self.history[i]) for i in live]), device=self.policy.device)
+        with torch.no_grad():
+            actions = self.policy.predict_action(obs, generator=self.generator)
+        return actions.cpu().numpy()
+
+
+class ExpertAgent:
+    """The task's scripted expert, one per episode (seeded like the episode), one action per plan."""
+
+    def __init__(self, task):
+        from .envs.experts import make_expert
+
+        self.make_expert, self.task = make_expert, task
+        self.experts = {}
+
+    def check(self, env, task):
+        pass
+
+    def reset(self, i, env, obs):
+        self.experts[i] = self.make_expert(self.task, seed=self.seeds[i])
+        self.experts[i].reset(env)
+
+    def observe(self, i, obs):
+        pass
+
+    def plan(self, live, envs):
+        return np.stack([np.asarray(self.experts[i].act(envs[i]), np.float32) for i in live])[:, None]
+
+
+def make_agent(agent, task, seed):
+    if isinstance(agent, str):
+        if agent != "expert":
+            raise ValueError(f"agent: got {agent!r}, expected a fdp_lite Policy or 'expert'")
+        return ExpertAgent(task)
+    if hasattr(agent, "predict_action") and hasattr(agent, "config"):
+        return PolicyAgent(agent, seed)
+    if hasattr(agent, "plan") and hasattr(agent, "reset"):
+        return agent  # an agent object of this module's shape
+    raise ValueError(f"agent: got {type(agent).__name__}, expected a fdp_lite Policy or 'expert'")
+
+
+# -- the evaluators ---------------------------------------------------------------------------------
+def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True):
+    """Success of `agent` on `episodes` episodes of `task` (env seeds seed .. seed+episodes-1),
+    all environments stepped in lockstep with one agent call per chunk for all live episodes.
+
+    Returns a dict: task, episodes, successes, success_rate, ci95 (low, high), episode_lengths,
+    seconds, policy_calls, videos (paths of mp4 files of the first `video_episodes` episodes).
+    """
+    from .envs.arm import make_env
+
+    task, episodes, seed = _check_args(task, episodes, seed)
+    start = time.perf_counter()
+    envs = [make_env(task, seed=seed + i) for i in range(episodes)]
+    return _run(agent, task, list(range(episodes)), seed, lambda i: envs[i], lockstep=True, start=start,
+                video_dir=video_dir, video_episodes=video_episodes, progress=progress)
+
+
+def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True):
+    """The same episodes as `evaluate`, played one after another in one environment."""
+    from .envs.arm import make_env
+
+    task, episodes, seed = _check_args(task, episodes, seed)
+    start = time.perf_counter()
+    env = make_env(task, seed=seed)
+    return _run(agent, task, list(range(episodes)), seed, lambda i: env, lockstep=False, start=start,
+                video_dir=video_dir, video_episodes=video_episodes, progress=progress)
+
+
+def _check_args(task, episodes, seed):
+    from .envs.registry import check_task
+
+    check_task(task)
+    if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
+        raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: got {seed!r}, expected an integer >= 0")
+    return task, int(episodes), int(seed)
+
+
+def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episodes, progress):
+    from tqdm.auto import tqdm
+
+    agent = make_agent(agent, task, seed)
+    agent.seeds = {i: seed + i for i in ids}
+    agent.check(env_of(ids[0]), task)
+    recorders = {i: _Video(video_dir, task, seed + i) for i in ids[:video_episodes]} if video_dir else {}
+    lengths, success = {}, {}
+    policy_calls = 0
+    bar = tqdm(total=len(ids), desc=f"eval {task}", disable=not progress, mininterval=1.0)
+    groups = [ids] if lockstep else [[i] for i in ids]
+    for group in groups:
+        envs = {i: env_of(i) for i in group}
+        for i in group:
+            obs = envs[i].reset(seed=seed + i)
+            agent.reset(i, envs[i], obs)
+            if i in recorders:
+                recorders[i].add(envs[i])
+        live = list(group)
+        while live:
+            actions = agent.plan(live, envs)  # (B, n, Da)
+            policy_calls += 1
+            still = []
+            for row, i in enumerate(live):
+                env = envs[i]
+                for a in actions[row]:
+                    obs, ok, done, _ = env.step(a)
+                    agent.observe(i, obs)
+                    if i in recorders:
+                        recorders[i].add(env)
+                    if done:
+                        break
+                if done:
+                    success[i], lengths[i] = bool(ok), int(env.t)
+                    bar.update(1)
+                else:
+                    still.append(i)
+            live = still
+    bar.close()
+    videos = [r.close() for r in recorders.values()]
+    n, k = len(ids), sum(success.values())
+    low, high = wilson_interval(k, n)
+    return {"task": task, "episodes": n, "successes": k, "success_rate": k / n, "ci95": (low, high),
+            "episode_lengths": [lengths[i] for i in ids], "success": [success[i] for i in ids],
+            "seeds": [seed + i for i in ids], "seconds": round(time.perf_counter() - start, 3),
+            "policy_calls": policy_calls, "videos": [str(v) for v in videos if v]}
+
+
+class _Video:
+    """Frames of one episode from env.render(), written as mp4 (OpenCV, 'mp4v')."""
+
+    def __init__(self, directory, task, seed, size=(240, 320), fps=None):
+        self.path = Path(directory) / f"{task}_seed{seed}.mp4"
+        self.size, self.fps, self.writer = size, fps, None
+
+    def add(self, env):
+        import cv2
+
+        frame = env.render(height=self.size[0], width=self.size[1])
+        if self.writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fps = self.fps or max(1.0, round(1.0 / getattr(env, "control_dt", 0.05)))
+            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                          (self.size[1], self.size[0]))
+        self.writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
+
+    def close(self):
+        if self.writer is None:
+            return None
+        self.writer.release()
+        return self.path
+
+
+# -- the command ------------------------------------------------------------------------------------
+def load_agent(checkpoint):
+    """'expert', or the policy stored at this checkpoint path."""
+    if checkpoint == "expert":
+        return "expert"
+    from .checkpoint import load_checkpoint
+
+    try:
+        return load_checkpoint(checkpoint)
+    except FileNotFoundError as e:
+        raise ValueError(f"--checkpoint: got {checkpoint!r}, expected 'expert' or an existing checkpoint file") from e
+
+
+def eval_command(args):
+    """`python -m fdp_lite eval --checkpoint PATH|expert --tasks a,b --episodes N --seed S [--json] [--video DIR]`."""
+    from .envs.registry import check_task
+    from .report import table
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes: got {args.episodes}, expected >= 1")
+    if args.seed < 0:
+        raise ValueError(f"--seed: got {args.seed}, expected >= 0")
+    tasks = [t.strip() for t in str(args.tasks).split(",") if t.strip()]
+    if not tasks:
+        raise ValueError(f"--tasks: got {args.tasks!r}, expected comma-separated task names")
+    for t in tasks:
+        check_task(t)
+    agent = load_agent(args.checkpoint)
+    results = []
+    for t in tasks:
+        r = evaluate(agent, t, args.episodes, args.seed, video_dir=args.video, progress=not args.json)
+        results.append(r)
+    if args.json:
+        print(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed,
+                          "results": [{k: r[k] for k in ("task", "episodes", "successes", "success_rate", "ci95",
+                                                         "episode_lengths", "seconds", "videos")} for r in results]},
+                         indent=2))
+    else:
+        table([{"task": r["task"], "episodes": r["episodes"], "successes": r["successes"],
+                "success": f"{r['success_rate']:.1%}", "95% CI": f"[{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}]",
+                "mean length": round(float(np.mean(r["episode_lengths"])), 1), "seconds": r["seconds"]}
+               for r in results], title=f"success of {args.checkpoint} (seeds {args.seed}..{args.seed + args.episodes - 1})")
+        for r in results:
+            for v in r["videos"]:
+                print(f"video: {v}")
+    return 0

@@ -1,0 +1,125 @@
+"""Batched evaluation on the arm tasks: Wilson intervals, experts through the evaluator, batched ==
+sequential for a deterministic agent, videos, and bad checkpoints."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fdp_lite import evaluate as ev
+from fdp_lite.__main__ import main
+from fdp_lite.checkpoint import save_checkpoint
+from fdp_lite.envs import OBS_LAYOUT, arm
+from fdp_lite.policies import PolicyConfig, make_policy
+
+
+def test_wilson_interval_known_values():
+    # reference values: statsmodels.stats.proportion.proportion_confint(k, n, method="wilson")
+    for k, n, lo, hi in ((0, 10, 0.0, 0.27753), (5, 10, 0.23659, 0.76341), (10, 10, 0.72247, 1.0),
+                         (45, 50, 0.78640, 0.95653), (1, 40, 0.00443, 0.12882)):
+        got = ev.wilson_interval(k, n)
+        assert got == pytest.approx((lo, hi), abs=1e-4), (k, n)
+    with pytest.raises(ValueError, match="n: got 0"):
+        ev.wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="successes: got 11"):
+        ev.wilson_interval(11, 10)
+
+
+class TowardTarget(torch.nn.Module):
+    """A deterministic stand-in policy: joint targets from the last two observations (so the
+    history matters), gripper open. Shaped like a fdp_lite policy."""
+
+    def __init__(self, To=2, Ta=8):
+        super().__init__()
+        self.config = PolicyConfig(obs_dim=32, action_dim=7, n_obs_steps=To, horizon=16, n_action_steps=Ta)
+        self.w = torch.nn.Parameter(torch.zeros(1))
+        self.calls = []
+
+    @property
+    def device(self):
+        return self.w.device
+
+    def predict_action(self, obs, generator=None):
+        self.calls.append(obs.shape[0])
+        q = obs[:, -1, OBS_LAYOUT["arm_qpos"]]
+        dq = obs[:, -1, OBS_LAYOUT["arm_qpos"]] - obs[:, 0, OBS_LAYOUT["arm_qpos"]]
+        drift = 0.05 * torch.sin(obs[:, -1, OBS_LAYOUT["target_pos"]].sum(-1, keepdim=True) * 10)
+        steps = torch.arange(1, self.config.n_action_steps + 1)[None, :, None]
+        arm = q[:, None] + 0.5 * dq[:, None] + drift[:, None] * steps
+        return torch.cat([arm, -torch.ones(obs.shape[0], self.config.n_action_steps, 1)], -1)
+
+
+def test_expert_through_the_evaluator_succeeds():
+    r = ev.evaluate("expert", "reach", episodes=6, seed=1000, progress=False)
+    assert r["success_rate"] >= 0.8, r
+    assert r["episodes"] == 6 and len(r["episode_lengths"]) == 6
+    lo, hi = r["ci95"]
+    assert lo <= r["success_rate"] <= hi
+    assert r["seeds"] == list(range(1000, 1006))
+
+
+@pytest.mark.parametrize("agent", ["expert", "policy"])
+def test_batched_and_sequential_agree_for_a_deterministic_agent(agent):
+    make = (lambda: "expert") if agent == "expert" else TowardTarget
+    keys = ("successes", "episode_lengths", "success", "seeds")
+    a, b = make(), make()
+    batched = ev.evaluate(a, "reach", episodes=4, seed=7, progress=False)
+    seq = ev.evaluate_sequential(b, "reach", episodes=4, seed=7, progress=False)
+    assert {k: batched[k] for k in keys} == {k: seq[k] for k in keys}
+    if agent == "policy":
+        # one policy call per chunk for all live episodes: batch 4 at the first call, 1 per call sequentially
+        assert a.calls[0] == 4 and max(a.calls) == 4 and set(b.calls) == {1}
+        assert batched["policy_calls"] < seq["policy_calls"]
+        assert batched["episode_lengths"] == [arm.MAX_STEPS] * 4  # this stand-in never reaches: every episode runs out
+
+
+def test_a_real_policy_runs_batched_with_its_history(tmp_path):
+    cfg = PolicyConfig(obs_dim=32, action_dim=7, width=32, depth=1, num_components=2, num_inference_steps=2)
+    torch.manual_seed(0)
+    policy = make_policy("fdp", cfg)
+    r1 = ev.evaluate(policy, "reach", episodes=3, seed=0, progress=False)
+    r2 = ev.evaluate(policy, "reach", episodes=3, seed=0, progress=False)
+    assert r1["episode_lengths"] == r2["episode_lengths"]  # seeded sampling noise: reproducible
+    assert r1["policy_calls"] == -(-max(r1["episode_lengths"]) // cfg.n_action_steps)
+
+
+def test_video_of_the_first_episode(tmp_path):
+    r = ev.evaluate("expert", "reach", episodes=2, seed=1000, video_dir=tmp_path, video_episodes=1, progress=False)
+    assert len(r["videos"]) == 1
+    import cv2
+
+    cap = cv2.VideoCapture(r["videos"][0])
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok and frame.shape == (240, 320, 3) and frame.std() > 5
+    assert n == r["episode_lengths"][0] + 1  # the first observation and one frame per step
+
+
+def test_eval_command_json(capsys):
+    assert main(["eval", "--checkpoint", "expert", "--tasks", "reach", "--episodes", "3", "--seed", "5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (r,) = out["results"]
+    assert r["task"] == "reach" and r["episodes"] == 3 and len(r["ci95"]) == 2
+
+
+def test_checkpoint_of_the_wrong_size_is_a_clear_error(tmp_path, capsys):
+    path = save_checkpoint(tmp_path / "small.pt", make_policy("dp", PolicyConfig(obs_dim=10, action_dim=7, width=16,
+                                                                                 depth=1)))
+    with pytest.raises(ValueError, match=r"checkpoint: got a policy with obs_dim 10, action_dim 7, expected obs_dim 32"):
+        ev.evaluate(ev.load_agent(str(path)), "reach", episodes=1, seed=0, progress=False)
+    with pytest.raises(SystemExit) as e:
+        main(["eval", "--checkpoint", str(path), "--tasks", "reach", "--episodes", "1"])
+    assert e.value.code == 2 and "obs_dim 10" in capsys.readouterr().err
+
+
+def test_bad_eval_arguments_are_usage_errors(tmp_path, capsys):
+    for argv, message in ((["--checkpoint", "expert", "--tasks", "reach", "--episodes", "0"], "--episodes: got 0"),
+                          (["--checkpoint", "expert", "--tasks", "reach,nope"], "task: got 'nope', expected one of"),
+                          (["--checkpoint", str(tmp_path / "none.pt"), "--tasks", "reach"], "--checkpoint: got")):
+        with pytest.raises(SystemExit) as e:
+            main(["eval", *argv])
+        assert e.value.code == 2
+        assert message in capsys.readouterr().err
+    with pytest.raises(ValueError, match="agent: got 'random'"):
+        ev.evaluate("random", "reach", episodes=1, seed=0, progress=False)
