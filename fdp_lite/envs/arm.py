@@ -39,7 +39,7 @@ from .registry import check_task  # noqa: E402
 
 CONTROL_DT = 0.04          # seconds per control step
 PHYSICS_DT = 0.004         # physics timestep (10 substeps per control step)
-MAX_STEPS = 200            # control steps per episode (8 s)
+MAX_STEPS = 250            # control steps per episode (10 s)
 ACTION_DIM = 7
 ARM_OFFSET = (0.0, 0.4, 0.0)
 BRICK_HALF = 0.02          # bricks are 4 cm cubes

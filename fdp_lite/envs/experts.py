@@ -102,8 +102,10 @@ class Expert:
             g = b + (0, 0, GRASP_DZ)
             # carry height: clear of the target (a pedestal may be 15 cm high) and other bricks
             self._carry_z = max(g[2] + HOVER, env.target_pos[2] + BRICK_HALF + 0.09)
-            return [("move", g + (0, 0, HOVER), -1.0, 40, yaw), ("move", g, -1.0, 20, yaw),
-                    ("grip", 1.0, 20), ("move", np.r_[g[:2], self._carry_z], 1.0, 30, yaw)]
+            return [("move", g + (0, 0, HOVER), -1.0, 40, yaw), ("move", g + (0, 0, 0.03), -1.0, 20, yaw),
+                    ("move", g, -1.0, 10, yaw), ("grip", 1.0, 32),
+                    ("move", g + (0, 0, 0.04), 1.0, 10, yaw),
+                    ("move", np.r_[g[:2], self._carry_z], 1.0, 30, yaw)]
         if kind == "via":
             b = env.ee_pos()
             t = env.target_pos
@@ -117,7 +119,7 @@ class Expert:
             t = env.target_pos.copy()
             p = t + (0, 0, BRICK_HALF + GRASP_DZ + 0.004)
             return [("move", np.r_[p[:2], self._carry_z], 1.0, 40, self._yaw),
-                    ("move", p, 1.0, 25, self._yaw),
+                    ("move", p + (0, 0, 0.03), 1.0, 25, self._yaw), ("move", p, 1.0, 10, self._yaw),
                     ("grip", -1.0, 6), ("move", p + (0, 0, 0.08), -1.0, 30, self._yaw), ("hold", 30)]
         return [stage]
 
