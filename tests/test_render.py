@@ -236,3 +236,24 @@ def test_exported_page_renders_in_headless_chromium(rendered, tmp_path):
     assert c_scene["red"] - c_blank["red"] > 30, "no red brick / pad in the screenshot"
     assert c_scene["blue"] - c_blank["blue"] > 30, "no blue brick in the screenshot"
     assert c_scene["dark_grey"] - c_blank["dark_grey"] > 500, "no arm in the screenshot"
+
+
+def test_several_recordings_play_in_turn_with_one_path_colour_per_source(build_in_tmp):
+    from fdp_lite.viz import replay
+
+    recs = [replay.record_episode("reach", s) for s in (0, 1)]
+    assert all(r.success and r.ee_path.shape == (r.steps + 1, 3) for r in recs)
+    paths = {"seed 0": recs[0].ee_path, "seed 1": recs[1].ee_path, "straight": recs[0].ee_path[[0, -1]]}
+    out = replay.replay_html(recs, build_in_tmp / "sub" / "two.html", paths=paths)
+    info = replay.replay_html.last
+    assert info["frames"] == sum(len(r.qpos) for r in recs) and info["paths"] == list(paths)
+    assert len(set(info["colors"].values())) == 3
+    lines = [c for c in decode_commands(out.read_text(encoding="utf-8"))
+             if c.get("type") == "set_object" and c["path"].startswith("/meshcat/paths/")]
+    assert sorted(c["path"] for c in lines) == ["/meshcat/paths/seed_0", "/meshcat/paths/seed_1",
+                                                "/meshcat/paths/straight"]
+    with pytest.raises(ValueError, match=r"paths\['bad'\]"):
+        replay.replay_html(recs, build_in_tmp / "x.html", paths={"bad": np.zeros((5, 2))})
+    other = replay.record_episode("place-low", 0)
+    with pytest.raises(ValueError, match=r"recordings\[1\]"):
+        replay.replay_html([recs[0], other], build_in_tmp / "x.html")
