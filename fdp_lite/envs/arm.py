@@ -192,10 +192,12 @@ class ArmEnv:
         # object positions: bricks and the target apart from each other
         n = len(BRICKS[self.name]) + (1 if self.name in ("cube-red", "cube-blue", "place-low",
                                                            "place-high") else 0)
+        # (the open hand spans ~12 cm: keep a pedestal well away from the brick it must grasp)
+        gap = 0.15 if self.name.startswith("place-") else 0.11
         pts = []
         while len(pts) < n:
             p = rng.uniform((-0.14, -0.08), (0.14, 0.10))
-            if all(np.linalg.norm(p - o) > 0.11 for o in pts):
+            if all(np.linalg.norm(p - o) > gap for o in pts):
                 pts.append(p)
         for i, c in enumerate(BRICKS[self.name]):
             a = self._brick_q[c]

@@ -1,0 +1,154 @@
+"""The arm tasks (fdp_lite.envs): registry, bad input, determinism, identifiability, experts."""
+import json
+import os
+from types import SimpleNamespace
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from fdp_lite.envs import (ACTION_DIM, OBS_DIM, OBS_LAYOUT, TASKS, check_task,  # noqa: E402
+                           make_env, make_expert, task_names)
+from fdp_lite.envs.experts import MULTIMODAL  # noqa: E402
+from fdp_lite.envs.registry import tasks_command  # noqa: E402
+
+_ENVS = {}
+
+
+def env_of(name):
+    """One env per task for the whole file (building one costs ~0.15 s)."""
+    if name not in _ENVS:
+        _ENVS[name] = make_env(name, seed=0)
+    return _ENVS[name]
+
+
+def run_episode(name, seed, expert_seed=0):
+    env, ex = env_of(name), make_expert(name, seed=expert_seed)
+    obs = [env.reset(seed=seed)]
+    ex.reset(env)
+    done = False
+    while not done:
+        o, success, done, _ = env.step(ex.act(env))
+        obs.append(o)
+    return np.array(obs), success, ex.mode
+
+
+def test_registry_splits_and_sizes():
+    assert len(TASKS) >= 6
+    assert set(task_names("pretrain")) == {"cube-red", "place-low", "reach", "stack"}
+    assert set(task_names("adapt")) == {"cube-blue", "place-high"}
+    assert sorted(task_names()) == sorted(task_names("pretrain") + task_names("adapt"))
+    assert check_task("reach") == "reach"
+    covered = sorted((s.start, s.stop) for s in OBS_LAYOUT.values())
+    assert covered[0][0] == 0 and covered[-1][1] == OBS_DIM <= 40
+    assert all(a[1] == b[0] for a, b in zip(covered, covered[1:]))   # contiguous, no overlap
+
+
+def test_unknown_task_lists_known_ones():
+    with pytest.raises(ValueError, match="cube-red") as e:
+        make_env("cube-green")
+    assert "cube-green" in str(e.value) and all(n in str(e.value) for n in TASKS)
+    with pytest.raises(ValueError, match="expected one of"):
+        make_expert("nope")
+    with pytest.raises(ValueError, match="split"):
+        task_names("train")
+
+
+def test_bad_actions_are_clear_errors():
+    env = env_of("reach")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action: got shape \(6,\), expected \(7,\)"):
+        env.step(np.zeros(6))
+    bad = np.zeros(ACTION_DIM)
+    bad[2] = np.nan
+    with pytest.raises(ValueError, match="action: got non-finite"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.zeros((1, 7)))
+
+
+def test_step_contract():
+    env = env_of("cube-red")
+    obs = env.reset(seed=3)
+    assert obs.shape == (OBS_DIM,) and obs.dtype == np.float32
+    assert env.action_dim == ACTION_DIM == 7 and env.t == 0 and not env.success
+    o, success, done, info = env.step(np.r_[env.arm_qpos(), -1.0])
+    assert o.shape == (OBS_DIM,) and env.t == 1 and not done and success is False
+    np.testing.assert_allclose(o[OBS_LAYOUT["pinch_pos"]], env.ee_pos(), atol=1e-6)
+    assert env.physics.model.ptr.nq > 9 and env.physics.data.ptr.time > 0
+
+
+def test_same_seed_same_episode_different_seeds_differ():
+    a, _, _ = run_episode("reach", seed=7)
+    b, _, _ = run_episode("reach", seed=7)
+    np.testing.assert_array_equal(a, b)
+    env = env_of("stack")
+    x = [env.reset(seed=s) for s in (1, 1, 2)]
+    np.testing.assert_array_equal(x[0], x[1])
+    assert np.abs(x[0] - x[2]).max() > 1e-3
+    # a seeded env's unseeded resets are reproducible too
+    e1, e2 = make_env("reach", seed=5), make_env("reach", seed=5)
+    np.testing.assert_array_equal(e1.reset(), e2.reset())
+
+
+def test_tasks_identifiable_from_initial_observation():
+    names = task_names()
+    cents = np.array([np.mean([env_of(n).reset(seed=s) for s in range(20)], axis=0) for n in names])
+    right = total = 0
+    for i, n in enumerate(names):
+        for s in range(500, 520):
+            o = env_of(n).reset(seed=s)
+            right += int(np.argmin(np.linalg.norm(cents - o, axis=1)) == i)
+            total += 1
+    assert right / total >= 0.95
+
+
+@pytest.mark.parametrize("name", list(TASKS))
+def test_expert_succeeds(name):
+    wins = sum(run_episode(name, seed=100 + k)[1] for k in range(5))
+    assert wins >= 4, f"{name}: expert succeeded on {wins}/5"
+
+
+def test_multimodal_experts_take_both_modes():
+    assert len(MULTIMODAL) >= 2
+    for name in MULTIMODAL:
+        env, ex = env_of(name), make_expert(name, seed=1)
+        modes = set()
+        for s in range(10):
+            env.reset(seed=s)
+            ex.reset(env)
+            modes.add(ex.mode)
+        assert modes == {0, 1}, name
+    # the modes are different paths: reach passes its target's left (mode 0) or right (mode 1)
+    side = {}
+    for s in range(8):
+        obs, ok, mode = run_episode("reach", seed=s, expert_seed=s)
+        ee, tgt = obs[:, OBS_LAYOUT["pinch_pos"]], obs[0, OBS_LAYOUT["target_pos"]]
+        start = ee[0]
+        mid_x = 0.5 * (start[0] + tgt[0])
+        side.setdefault(mode, []).append(ee[len(ee) // 4, 0] - mid_x)
+    assert np.mean(side[0]) < 0 < np.mean(side[1])
+
+
+def test_tasks_command_json(capsys):
+    assert tasks_command(SimpleNamespace(json=True)) == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = {r["name"]: r for r in out["tasks"]}
+    assert set(rows) == set(TASKS)
+    assert all(r["obs_dim"] == OBS_DIM and r["action_dim"] == 7 for r in rows.values())
+    assert rows["cube-blue"]["split"] == "adapt" and rows["cube-red"]["split"] == "pretrain"
+    assert set(out["splits"]["adapt"]) == {"cube-blue", "place-high"}
+    assert tasks_command(SimpleNamespace(json=False)) == 0
+    assert "place-high" in capsys.readouterr().out
+
+
+def test_render_image():
+    env = env_of("cube-red")
+    env.reset(seed=0)
+    try:
+        img = env.render(84, 84)
+    except Exception as e:  # pragma: no cover - no EGL on this machine
+        pytest.skip(f"no offscreen rendering here: {e}")
+    assert img.shape == (84, 84, 3) and img.dtype == np.uint8 and img.std() > 5
+    assert env.image_obs().shape == (3, 84, 84)
