@@ -157,7 +157,7 @@ class ArmEnv:
     def _solve_home(self):
         from dm_control.utils.inverse_kinematics import qpos_from_site_pose
         # a bent, elbow-up start so IK lands on a sensible branch
-        q0 = np.array([0.0, 3.6, 1.0, 4.2, 1.4, 0.0])   # noqa: F841 (seed config)
+        q0 = np.array([0.0, 3.6, 1.0, 4.2, 1.4, 0.0])
         self._d.qpos[self._arm_q] = q0
         mujoco.mj_forward(self._m, self._d)
         r = qpos_from_site_pose(self.physics, self.pinch_site_name, target_pos=(0.0, 0.15, 0.25),

@@ -19,7 +19,7 @@ Multimodal demonstrations (`expert.mode`, drawn from the expert's seed per episo
 import numpy as np
 from dm_control.utils.inverse_kinematics import qpos_from_site_pose
 
-from .arm import BRICK_HALF, HOME_QPOS  # noqa: F401  (HOME_QPOS is filled in by the first env)
+from .arm import BRICK_HALF
 from .registry import check_task
 
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])      # pinch site pointing down (world frame)
