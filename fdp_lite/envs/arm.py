@@ -258,6 +258,7 @@ class ArmEnv:
         for _ in range(self._n_sub):
             d.ctrl[act] = np.clip(KP * (tgt - d.qpos[qa]), -vmax, vmax)
             mujoco.mj_step(m, d)
+        mujoco.mj_kinematics(m, d)  # positions of sites/geoms for the new qpos (mj_step leaves them one substep behind)
         self.t += 1
         obs = self._obs()
         self.success = bool(self._check_success())
