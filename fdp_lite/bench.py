@@ -3,6 +3,12 @@
 FDP's K components run as one K-member network. This compares that with the same K
 components evaluated as a Python loop of K separate denoisers (same weights, same outputs),
 and FDP K=4 with DP made of one component of the same width.
+
+With `arm=True` (the default) it also evaluates one policy (an untrained FDP with the arm task's
+sizes, so every episode runs to the time limit and both runs do the same work) on 40 episodes of
+an arm task, batched (`fdp_lite.evaluate.evaluate`: one policy call per chunk for all live
+episodes) and one episode at a time (`evaluate_sequential`), and reports both wall times and the
+ratio, with how much of each was spent in the policy (the rest is physics, equal in both).
 """
 import platform
 import statistics
@@ -66,7 +72,29 @@ def _train_step(policy, params, batch):
     return step
 
 
-def run(repeats=30, train_repeats=8, seed=0, width=None):
+def arm_eval(episodes=40, task="cube-red", seed=0, width=None, progress=False):
+    """Batched vs sequential evaluation of one policy on `episodes` episodes of an arm task."""
+    from . import evaluate as ev
+
+    torch.manual_seed(seed)
+    cfg = PolicyConfig(**{**BENCH_CONFIG, **({"width": width} if width else {})})
+    policy = make_policy("fdp", cfg).eval()
+    start = time.perf_counter()
+    ev.env_pool(task, episodes)  # the environments, built once (later evaluations reuse them)
+    runs = {"env_build_seconds_once": round(time.perf_counter() - start, 2)}
+    for name, fn in (("batched", ev.evaluate), ("sequential", ev.evaluate_sequential)):
+        r = fn(policy, task, episodes, seed=seed, progress=progress)
+        runs[name] = {"seconds": round(r["seconds"], 2), "policy_seconds": round(r["agent_seconds"], 2),
+                      "other_seconds": round(r["seconds"] - r["agent_seconds"], 2), "policy_calls": r["policy_calls"],
+                      "env_steps": sum(r["episode_lengths"]), "successes": r["successes"]}
+    b, q = runs["batched"], runs["sequential"]
+    return {"task": task, "episodes": episodes, "policy": f"fdp K={cfg.num_components} width {cfg.width}, untrained",
+            **runs, "equal_work": b["env_steps"] == q["env_steps"],
+            "sequential_over_batched": round(q["seconds"] / b["seconds"], 2),
+            "sequential_over_batched_policy_time": round(q["policy_seconds"] / max(b["policy_seconds"], 1e-9), 2)}
+
+
+def run(repeats=30, train_repeats=8, seed=0, width=None, arm=True):
     torch.manual_seed(seed)
     cfg = PolicyConfig(**{**BENCH_CONFIG, **({"width": width} if width else {})})
     fdp = make_policy("fdp", cfg).eval()
@@ -121,4 +149,9 @@ def run(repeats=30, train_repeats=8, seed=0, width=None):
         "batched >= 2.5x faster than loop at batch 1": r["loop_over_batched_inference_batch_1"] >= 2.5,
         "FDP K=4 inference <= 1.5x one component at batch 1": r["fdp_k4_over_dp_inference_batch_1"] <= 1.5,
     }
+    if arm:  # evaluation on an arm task, batched vs one episode at a time (about 20 s)
+        out["arm_eval_40_episodes"] = arm_eval(40, seed=seed, width=width)
+        r["sequential_over_batched_arm_eval_40"] = out["arm_eval_40_episodes"]["sequential_over_batched"]
+        out["targets"]["arm eval: 40 episodes batched >= 5x faster than one at a time"] = (
+            r["sequential_over_batched_arm_eval_40"] >= 5)
     return out

@@ -6,7 +6,8 @@
 `evaluate` runs the N episodes' environments in lockstep: episode i is `make_env(task)` reset
 with seed + i, and every control chunk makes ONE policy call for all live episodes (the stacked
 observation histories, (B, To, Do)), whose Ta actions each live environment then executes.
-Episodes that end (success or time limit) drop out of the batch. The policy's history of To
+Episodes that end (success or time limit) drop out of the batch. The environments are built
+once per process and task (`env_pool`) and reused by later evaluations. The policy's history of To
 observations starts with the first observation repeated, as in training (Diffusion Policy's
 padding). The experts go through the same loop, one action per step.
 
@@ -112,26 +113,37 @@ def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2,
     all environments stepped in lockstep with one agent call per chunk for all live episodes.
 
     Returns a dict: task, episodes, successes, success_rate, ci95 (low, high), episode_lengths,
-    seconds, policy_calls, videos (paths of mp4 files of the first `video_episodes` episodes).
+    success (per episode), seeds, seconds, policy_calls, agent_seconds (the part of the seconds
+    spent in the agent), videos (mp4 files of the first `video_episodes` episodes).
     """
-    from .envs.arm import make_env
-
     task, episodes, seed = _check_args(task, episodes, seed)
     start = time.perf_counter()
-    envs = [make_env(task, seed=seed + i) for i in range(episodes)]
+    envs = env_pool(task, episodes)
     return _run(agent, task, list(range(episodes)), seed, lambda i: envs[i], lockstep=True, start=start,
                 video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
 
 def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True):
     """The same episodes as `evaluate`, played one after another in one environment."""
-    from .envs.arm import make_env
-
     task, episodes, seed = _check_args(task, episodes, seed)
     start = time.perf_counter()
-    env = make_env(task, seed=seed)
+    env = env_pool(task, 1)[0]
     return _run(agent, task, list(range(episodes)), seed, lambda i: env, lockstep=False, start=start,
                 video_dir=video_dir, video_episodes=video_episodes, progress=progress)
+
+
+_POOL = {}
+
+
+def env_pool(task, n):
+    """n environments of `task`, built once per process and reused (every episode starts with
+    reset(seed), which sets the whole state; building one takes ~60 ms)."""
+    from .envs.arm import make_env
+
+    pool = _POOL.setdefault(task, [])
+    while len(pool) < n:
+        pool.append(make_env(task))
+    return pool[:n]
 
 
 def _check_args(task, episodes, seed):
@@ -153,7 +165,7 @@ def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episo
     agent.check(env_of(ids[0]), task)
     recorders = {i: _Video(video_dir, task, seed + i) for i in ids[:video_episodes]} if video_dir else {}
     lengths, success = {}, {}
-    policy_calls = 0
+    policy_calls, plan_seconds = 0, 0.0
     bar = tqdm(total=len(ids), desc=f"eval {task}", disable=not progress, mininterval=1.0)
     groups = [ids] if lockstep else [[i] for i in ids]
     for group in groups:
@@ -165,7 +177,9 @@ def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episo
                 recorders[i].add(envs[i])
         live = list(group)
         while live:
+            t0 = time.perf_counter()
             actions = agent.plan(live, envs)  # (B, n, Da)
+            plan_seconds += time.perf_counter() - t0
             policy_calls += 1
             still = []
             for row, i in enumerate(live):
@@ -190,7 +204,7 @@ def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episo
     return {"task": task, "episodes": n, "successes": k, "success_rate": k / n, "ci95": (low, high),
             "episode_lengths": [lengths[i] for i in ids], "success": [success[i] for i in ids],
             "seeds": [seed + i for i in ids], "seconds": round(time.perf_counter() - start, 3),
-            "policy_calls": policy_calls, "videos": [str(v) for v in videos if v]}
+            "policy_calls": policy_calls, "agent_seconds": round(plan_seconds, 3), "videos": [str(v) for v in videos if v]}
 
 
 class _Video:
