@@ -164,3 +164,25 @@ def test_collect_writes_only_successful_episodes(tmp_path, capsys):
     assert set(demos.tasks.tolist()) == {"reach"} and demos.obs_dim == 32 and demos.action_dim == 7
     assert demos.metadata["obs_layout"]["arm_qpos"] == [0, 6]
     assert np.isfinite(demos.ee_pos).all()
+
+
+def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
+    from fdp_lite.exercises import ExerciseError, data as ex
+
+    assert ex.check_window_episode(data.window_episode)
+
+    def no_padding(obs, action, To, H, Ta):  # windows only where the episode is long enough
+        starts = range(0, len(obs) - H + 1)
+        return np.stack([obs[s:s + To] for s in starts]), np.stack([action[s:s + H] for s in starts])
+
+    with pytest.raises(ExerciseError, match="expected .* = T - H \\+ To \\+ Ta - 1"):
+        ex.check_window_episode(no_padding)
+
+    def zero_padding(obs, action, To, H, Ta):
+        o, a = data.window_episode(obs, action, To, H, Ta)
+        a = a.copy()
+        a[-1, -1] = 0
+        return o, a
+
+    with pytest.raises(ExerciseError, match="repeating the last frame"):
+        ex.check_window_episode(zero_padding)
