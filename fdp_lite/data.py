@@ -30,6 +30,7 @@ first observation repeated as history) to T-H+(Ta-1) (the last action is the las
 T - H + To + Ta - 1 windows per episode of T steps.
 """
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -300,7 +301,11 @@ def collect_command(args):
         raise ValueError(f"--seed: got {args.seed}, expected >= 0")
     if not str(args.out).endswith(".npz"):
         raise ValueError(f"--out: got {args.out!r}, expected a path ending in .npz")
-    summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
+    try:
+        summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
+    except RuntimeError as e:  # the expert never succeeded: nothing written
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     summary.pop("demos")
     if args.json:
         print(json.dumps(summary, indent=2))

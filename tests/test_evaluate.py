@@ -50,12 +50,13 @@ class TowardTarget(torch.nn.Module):
 
 
 def test_expert_through_the_evaluator_succeeds():
-    r = ev.evaluate("expert", "reach", episodes=6, seed=1000, progress=False)
+    r = ev.evaluate("expert", "cube-red", episodes=5, seed=1000, progress=False)
     assert r["success_rate"] >= 0.8, r
-    assert r["episodes"] == 6 and len(r["episode_lengths"]) == 6
+    assert r["episodes"] == 5 and len(r["episode_lengths"]) == 5
     lo, hi = r["ci95"]
     assert lo <= r["success_rate"] <= hi
-    assert r["seeds"] == list(range(1000, 1006))
+    assert r["seeds"] == list(range(1000, 1005))
+    assert r["policy_calls"] == max(r["episode_lengths"])  # experts: one call per step for all live episodes
 
 
 @pytest.mark.parametrize("agent", ["expert", "policy"])
