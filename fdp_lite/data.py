@@ -27,7 +27,8 @@ Ta = 8 executed (chunk[To-1 : To-1+Ta]). A window starting at step s (possibly n
 steps s .. s+H-1 of its episode; indices outside the episode are clamped, i.e. the first / last
 frame is repeated. Starts run from -(To-1) (the first action is the first executed one, with the
 first observation repeated as history) to T-H+(Ta-1) (the last action is the last executed one):
-T - H + To + Ta - 1 windows per episode of T steps.
+T - H + To + Ta - 1 windows per episode of T steps (at least one: a very short episode gives one
+window, padded on both sides).
 """
 import json
 import sys
