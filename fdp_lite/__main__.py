@@ -19,6 +19,7 @@ def main(argv=None):
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--width", type=int, default=None, help="component width (default 256)")
+    p.add_argument("--no-arm", action="store_true", help="skip the arm-task evaluation entry (about 20 s)")
     # the arm tasks (dm_control): each command's work lives in fdp_lite.envs.commands
     p = sub.add_parser("tasks", help="list the arm tasks with their split and sizes")
     p.add_argument("--json", action="store_true")
@@ -64,7 +65,7 @@ def main(argv=None):
             parser.error(f"--repeats: got {args.repeats}, expected >= 1")
         if args.width is not None and args.width < 8:
             parser.error(f"--width: got {args.width}, expected >= 8")
-        result = bench.run(repeats=args.repeats, width=args.width)
+        result = bench.run(repeats=args.repeats, width=args.width, arm=not args.no_arm)
         if args.json:
             print(json.dumps(result, indent=2))
         else:
