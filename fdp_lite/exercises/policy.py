@@ -1,0 +1,85 @@
+"""Check for notebook 05 (diffusion policy on an arm task): the receding-horizon action queue.
+
+    check_executed_actions(executed_actions)
+        executed_actions(chunks (N, H, Da), To, Ta, T) -> actions (T, Da)
+
+The policy plans N chunks one after another; from each it executes chunk[To-1 : To-1+Ta]
+(the first executed action is the one aligned with the newest of the To observations), then
+re-plans. The episode ends after T <= N·Ta steps, possibly in the middle of the last chunk's
+executed slice. The learner returns the T actions the environment received, in order; the
+check compares with `reference_executed_actions` on random chunk stacks and window sizes.
+"""
+import numpy as np
+
+from ._check import ExerciseError, expect, passed
+
+
+def reference_executed_actions(chunks, To, Ta, T):
+    """The T actions executed from the planned chunks (N, H, Da): chunk[To-1:To-1+Ta] each, in order."""
+    chunks = np.asarray(chunks)
+    if chunks.ndim != 3:
+        raise ValueError(f"chunks: got shape {chunks.shape}, expected (N, H, Da)")
+    N, H, _ = chunks.shape
+    if To < 1 or Ta < 1 or To - 1 + Ta > H:
+        raise ValueError(f"To, Ta: got To={To}, Ta={Ta}, expected To >= 1, Ta >= 1, To - 1 + Ta <= H={H}")
+    if not 0 <= T <= N * Ta:
+        raise ValueError(f"T: got {T}, expected 0 <= T <= N*Ta = {N * Ta}")
+    return chunks[:, To - 1:To - 1 + Ta].reshape(N * Ta, -1)[:T]
+
+
+def _hint(chunks, To, Ta, T, got):
+    """The likeliest mistake behind a wrong answer of the right shape."""
+    N, H, Da = chunks.shape
+    guesses = {
+        "you started each chunk at index 0: the executed slice starts at To-1 (the action aligned with "
+        "the newest observation; the earlier ones belong to steps already taken)":
+            chunks[:, :Ta].reshape(-1, Da)[:T],
+        "you started each chunk at index To: the executed slice is chunk[To-1 : To-1+Ta]":
+            chunks[:, To:To + Ta].reshape(-1, Da)[:T] if To + Ta <= H else None,
+        "the chunks are in reverse order: the first planned chunk is executed first":
+            chunks[::-1, To - 1:To - 1 + Ta].reshape(-1, Da)[:T],
+        "the actions inside each chunk are reversed: a chunk is executed front to back":
+            chunks[:, To - 1:To - 1 + Ta][:, ::-1].reshape(-1, Da)[:T],
+    }
+    for hint, guess in guesses.items():
+        if guess is not None and guess.shape == got.shape and np.allclose(guess, got):
+            return hint
+    return None
+
+
+def check_executed_actions(fn, trials=25, seed=0):
+    """Compare the learner's executed_actions(chunks, To, Ta, T) with the reference queue."""
+    name = "executed_actions"
+    rng = np.random.default_rng(seed)
+    cases = [(3, 2, 16, 8, 7, 24), (3, 2, 16, 8, 7, 19)]  # the paper's windows, full and cut short
+    for _ in range(trials - len(cases)):
+        H = int(rng.choice([8, 12, 16]))
+        To = int(rng.integers(1, 4))
+        Ta = int(rng.integers(1, H - To + 2))
+        N, Da = int(rng.integers(1, 6)), int(rng.integers(1, 8))
+        T = int(rng.integers(max(0, (N - 1) * Ta) + 1, N * Ta + 1))  # ends during the last chunk
+        cases.append((N, To, H, Ta, Da, T))
+    for N, To, H, Ta, Da, T in cases:
+        chunks = rng.normal(size=(N, H, Da)).astype(np.float32)
+        want = reference_executed_actions(chunks, To, Ta, T)
+        case = f"N={N} chunks, To={To}, H={H}, Ta={Ta}, T={T}"
+        try:
+            out = fn(chunks.copy(), To, Ta, T)
+        except Exception as exc:
+            raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: {exc} ({case})") from exc
+        try:
+            got = out.detach().cpu().numpy() if hasattr(out, "detach") else np.asarray(out, dtype=np.float32)
+        except Exception as exc:
+            raise ExerciseError(f"exercise '{name}': got {type(out).__name__}, expected an array (T, Da)") from exc
+        if got.ndim == 2 and got.shape[0] == N * Ta and T < N * Ta:
+            raise ExerciseError(f"exercise '{name}': {case}: got {N * Ta} actions, expected T={T}: the episode ended "
+                                f"during the last chunk, stop after T actions")
+        expect(got.shape == want.shape, name, f"{case}: got shape {got.shape}, expected {want.shape} = (T, Da): "
+               f"Ta actions from each chunk, T in all")
+        if not np.allclose(got, want):
+            bad = int(np.flatnonzero(~np.isclose(got, want).all(1))[0])
+            hint = _hint(chunks, To, Ta, T, got)
+            raise ExerciseError(f"exercise '{name}': {case}: action {bad} (chunk {bad // Ta}, position {bad % Ta} of "
+                                f"its executed slice) differs" + (f": {hint}" if hint else
+                                f"; it should be chunks[{bad // Ta}][To-1+{bad % Ta}]"))
+    return passed(name, f"{len(cases)} random chunk stacks, executed actions identical")
