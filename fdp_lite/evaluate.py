@@ -43,7 +43,8 @@ def wilson_interval(successes, n, z=1.96):
 
 # -- agents: what the evaluator asks for each chunk -----------------------------------------------
 class PolicyAgent:
-    """A fdp_lite policy, with a To-step observation history per episode."""
+    """A fdp_lite policy, with a To-step observation history per episode (and, for a policy with
+    `config.image_shape`, a To-step history of env.image_obs() camera images)."""
 
     def __init__(self, policy, seed=0):
         self.policy = policy.eval()
@@ -51,24 +52,37 @@ class PolicyAgent:
         self.To, self.Ta = c.n_obs_steps, c.n_action_steps
         self.generator = torch.Generator(device=policy.device).manual_seed(seed)
         self.history = {}
+        self.image_shape = tuple(getattr(c, "image_shape", ()) or ())
+        self.images, self.envs = {}, {}  # image histories and environments, for image policies
 
     def check(self, env, task):
         c = self.policy.config
         if c.obs_dim != env.obs_dim or c.action_dim != env.action_dim:
             raise ValueError(f"checkpoint: got a policy with obs_dim {c.obs_dim}, action_dim {c.action_dim}, "
                              f"expected obs_dim {env.obs_dim}, action_dim {env.action_dim} for task {task!r}")
+        if self.image_shape and self.image_shape != tuple(env.image_obs().shape):
+            raise ValueError(f"checkpoint: got a policy with image_shape {self.image_shape}, expected "
+                             f"{tuple(env.image_obs().shape)} (env.image_obs()) for task {task!r}")
 
     def reset(self, i, env, obs):
         self.history[i] = deque([np.asarray(obs, np.float32)] * self.To, maxlen=self.To)
+        if self.image_shape:
+            self.envs[i] = env
+            self.images[i] = deque([env.image_obs()] * self.To, maxlen=self.To)
 
     def observe(self, i, obs):
         self.history[i].append(np.asarray(obs, np.float32))
+        if i in self.images:
+            self.images[i].append(self.envs[i].image_obs())
 
     def plan(self, live, envs):
         """(B, Ta, Da) actions for the live episodes, from one policy call."""
         obs = torch.as_tensor(np.stack([np.stack(self.history[i]) for i in live]), device=self.policy.device)
+        extra = {}  # the image history only for image policies: other predict_action signatures stay as they are
+        if self.image_shape:
+            extra["image"] = torch.as_tensor(np.stack([np.stack(self.images[i]) for i in live]), device=self.policy.device)
         with torch.no_grad():
-            actions = self.policy.predict_action(obs, generator=self.generator)
+            actions = self.policy.predict_action(obs, generator=self.generator, **extra)
         return actions.cpu().numpy()
 
 

@@ -2,13 +2,19 @@
 
 A policy implements `eps_fn(cond, **options)`, returning the function ε(x_t, t) it denoises
 with for a batch of observation features `cond`; everything else is here.
+
+Image observations (optional, off by default): with `config.image_shape = (3, 84, 84)` the policy
+owns `image_encoder` (a small CNN) and takes an image history (B, To, 3, 84, 84), uint8 or float
+in [0, 1], beside the joints: `compute_loss({"obs", "action", "image"})`, `sample(obs, image=...)`,
+`predict_action(obs, image=...)`, `features(obs, image)`; the features are then
+[normalized joints (To·Do), image features (To·image_features)].
 """
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from ..diffusion import NoiseSchedule
-from ..nets import ConditionalUnet1D, FiLMResMLP
+from ..nets import ConditionalUnet1D, FiLMResMLP, ImageEncoder
 from ..normalizer import Normalizer
 
 
@@ -20,11 +26,14 @@ class Policy(nn.Module):
         self.config = config
         self.schedule = NoiseSchedule(config.num_train_steps, config.beta_schedule, config.clip_sample)
         self.normalizer = Normalizer(config.obs_dim, config.action_dim)
+        if config.image_shape:
+            self.image_encoder = ImageEncoder(config.image_shape, config.image_features)
 
     # -- shapes and checks ------------------------------------------------------------
     @property
     def cond_dim(self):
-        return self.config.n_obs_steps * self.config.obs_dim
+        c = self.config
+        return c.n_obs_steps * (c.obs_dim + (c.image_features if c.image_shape else 0))
 
     @property
     def device(self):
@@ -38,6 +47,31 @@ class Policy(nn.Module):
         c = self.config
         return self._checked(action, name, {"H": c.horizon, "action_dim": c.action_dim})
 
+    def check_image(self, image, name="image", batch=None):
+        """An image history (B, To, C, H, W) as a tensor on the policy's device (uint8 stays uint8,
+        anything else becomes float32), or a ValueError saying why not."""
+        c = self.config
+        expected = f"(B{'' if batch is None else '=' + str(batch)}, To={c.n_obs_steps}, " \
+                   f"{', '.join(map(str, c.image_shape))})"
+        if not c.image_shape:
+            raise ValueError(f"{name}: got an image, expected None: this policy has no image encoder "
+                             f"(config.image_shape is empty)")
+        if image is None:
+            raise ValueError(f"{name}: got None, expected an image history {expected}: this policy was "
+                             f"built with image_shape={c.image_shape}")
+        if not torch.is_tensor(image):
+            try:
+                image = torch.as_tensor(image)
+            except Exception as e:
+                raise ValueError(f"{name}: got {type(image).__name__}, expected a tensor or array {expected}") from e
+        image = image.to(self.device) if image.dtype == torch.uint8 else image.to(self.device, torch.float32)
+        if image.dim() != 5 or tuple(image.shape[1:]) != (c.n_obs_steps, *c.image_shape) or \
+                (batch is not None and image.shape[0] != batch):
+            raise ValueError(f"{name}: got shape {tuple(image.shape)}, expected {expected}")
+        if image.dtype != torch.uint8:
+            _check_finite(image, name)
+        return image
+
     def _checked(self, x, name, dims):
         """x as a finite float tensor of shape (B, *dims.values()), or a ValueError saying why not."""
         x = _as_float(x, name, self.device)
@@ -47,9 +81,16 @@ class Policy(nn.Module):
         _check_finite(x, name)
         return x
 
-    def features(self, obs):
-        """Observation features the denoisers are conditioned on: normalized, flattened (B, To·Do)."""
-        return self.normalizer.normalize(obs, "obs").flatten(1)
+    def features(self, obs, image=None, image_name="image"):
+        """Observation features the denoisers are conditioned on: normalized, flattened (B, To·Do);
+        with an image encoder, the encoded image history (B, To, C, H, W) is appended:
+        (B, To·(Do + image_features))."""
+        state = self.normalizer.normalize(obs, "obs").flatten(1)
+        if not self.config.image_shape and image is None:
+            return state
+        image = self.check_image(image, image_name, batch=obs.shape[0])
+        encoded = self.image_encoder(image.flatten(0, 1)).view(obs.shape[0], -1)  # (B, To·F)
+        return torch.cat([state, encoded], dim=-1)
 
     # -- denoiser plumbing ------------------------------------------------------------
     def make_denoiser(self, members=None, width=None):
@@ -74,7 +115,8 @@ class Policy(nn.Module):
 
     # -- the interface ------------------------------------------------------------------
     def compute_loss(self, batch, generator=None):
-        """Algorithm 1's loss: ||ε − ε_θ(√ᾱ a + √(1−ᾱ) ε, o, t)||² on a batch {"obs", "action"}."""
+        """Algorithm 1's loss: ||ε − ε_θ(√ᾱ a + √(1−ᾱ) ε, o, t)||² on a batch {"obs", "action"}
+        (and "image" (B, To, C, H, W) for a policy with an image encoder)."""
         for key in ("obs", "action"):
             if key not in batch:
                 raise ValueError(f"batch: got keys {sorted(batch)}, expected 'obs' and 'action'")
@@ -85,25 +127,28 @@ class Policy(nn.Module):
         x0 = self.normalizer.normalize(action, "action")
         noise = torch.randn(x0.shape, generator=generator, device=x0.device)
         t = torch.randint(0, self.schedule.num_train_steps, (x0.shape[0],), generator=generator, device=x0.device)
-        eps = self.eps_fn(self.features(obs), training=True)(self.schedule.q_sample(x0, t, noise), t)
+        cond = self.features(obs, batch.get("image"), "batch['image']")
+        eps = self.eps_fn(cond, training=True)(self.schedule.q_sample(x0, t, noise), t)
         return F.mse_loss(eps, noise) + self.aux_loss()
 
     @torch.no_grad()
-    def sample(self, obs, sampler=None, num_steps=None, eta=0.0, generator=None, **options):
-        """Action chunks (B, H, Da) in data units, by reverse diffusion (Algorithm 2)."""
+    def sample(self, obs, sampler=None, num_steps=None, eta=0.0, generator=None, *, image=None, **options):
+        """Action chunks (B, H, Da) in data units, by reverse diffusion (Algorithm 2).
+        `image`: the image history (B, To, C, H, W), for a policy with an image encoder."""
         obs = self.check_obs(obs)
         c = self.config
         sampler = sampler or c.sampler
         num_steps = num_steps or (c.num_inference_steps if sampler == "ddim" else c.num_train_steps)
         x_T = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)
-        eps_fn = self.eps_fn(self.features(obs), **options)
+        eps_fn = self.eps_fn(self.features(obs, image), **options)
         x0 = self.schedule.sample(eps_fn, x_T, sampler, num_steps, eta, generator)
         return self.normalizer.unnormalize(x0, "action")
 
-    def predict_action(self, obs_history, **options):
-        """The executed slice chunk[To−1 : To−1+Ta] of a sampled chunk: (B, Ta, Da)."""
+    def predict_action(self, obs_history, image=None, **options):
+        """The executed slice chunk[To−1 : To−1+Ta] of a sampled chunk: (B, Ta, Da).
+        `image`: the image history (B, To, C, H, W), for a policy with an image encoder."""
         c = self.config
-        chunk = self.sample(obs_history, **options)
+        chunk = self.sample(obs_history, image=image, **options)
         return chunk[:, c.n_obs_steps - 1: c.n_obs_steps - 1 + c.n_action_steps]
 
     def num_params(self):

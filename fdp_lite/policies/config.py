@@ -34,11 +34,17 @@ class PolicyConfig:
     num_experts: int = 4
     top_k: int = 2
     balance_weight: float = 0.0  # 0.01 for MoDE by default (see make_policy)
+    # image observations (optional): () = off; (3, 84, 84) = an RGB camera image per step, encoded
+    # by a small CNN (nets.vision.ImageEncoder) to image_features and appended to the joints
+    image_shape: tuple = ()
+    image_features: int = 64
 
     def __post_init__(self):
         self.unet_dims = tuple(self.unet_dims)
+        if isinstance(self.image_shape, (list, tuple)):  # a checkpoint's config stores it as a list
+            self.image_shape = tuple(self.image_shape)
         for name in ("action_dim", "n_obs_steps", "horizon", "n_action_steps", "width", "depth",
-                     "num_train_steps", "num_inference_steps", "num_experts", "step_dim"):
+                     "num_train_steps", "num_inference_steps", "num_experts", "step_dim", "image_features"):
             _positive_int(name, getattr(self, name))
         if not isinstance(self.obs_dim, int) or self.obs_dim < 0:
             raise ValueError(f"obs_dim: got {self.obs_dim!r}, expected an integer >= 0")
@@ -53,8 +59,17 @@ class PolicyConfig:
         if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
             raise ValueError(f"n_action_steps: got {self.n_action_steps} with n_obs_steps={self.n_obs_steps}, "
                              f"expected n_obs_steps - 1 + n_action_steps <= horizon={self.horizon}")
+        if not isinstance(self.image_shape, tuple) or self.image_shape and (len(self.image_shape) != 3 or not all(
+                isinstance(d, int) and not isinstance(d, bool) and d >= 1 for d in self.image_shape)
+                or min(self.image_shape[1:]) < 16):
+            raise ValueError(f"image_shape: got {self.image_shape!r}, expected () (no images) or (C, H, W) "
+                             f"of positive integers with H, W >= 16, e.g. (3, 84, 84)")
         if not 1 <= self.top_k <= self.num_experts:
             raise ValueError(f"top_k: got {self.top_k}, expected 1 <= top_k <= num_experts={self.num_experts}")
+
+    @property
+    def uses_images(self):
+        return bool(self.image_shape)
 
     def to_dict(self):
         return asdict(self)
