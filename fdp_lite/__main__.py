@@ -1,4 +1,4 @@
-"""Command line: python -m fdp_lite {course, bench, tasks, collect, eval, render}."""
+"""Command line: python -m fdp_lite {course, bench, tasks, collect, eval, render, train, reproduce}."""
 import argparse
 import json
 import sys
@@ -40,7 +40,36 @@ def main(argv=None):
     p.add_argument("--task", required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="the .html file to write (under build/)")
+    p = sub.add_parser("train", help="train one policy on arm-task demonstrations")
+    p.add_argument("--suite", default="arm")
+    p.add_argument("--tasks", required=True, help="comma-separated task names")
+    p.add_argument("--policy", required=True, choices=("dp", "fdp", "sdp", "mode"))
+    p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="checkpoint path (default build/checkpoints/arm_<policy>_s<seed>.pt)")
+    p.add_argument("--demos", default=None, help="folder of <task>.npz demonstrations (default: collect into build/demos)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (small networks: 1 is fastest and steady)")
+    p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
+    p.add_argument("experiment", choices=("arm-multitask",))
+    p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--out", default="data/results/arm_multitask.json")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (small networks: 1 is fastest and steady)")
     args = parser.parse_args(argv)
+
+    if args.command in ("train", "reproduce"):
+        import torch
+
+        from . import experiments
+
+        if args.threads < 1:
+            parser.error(f"--threads: got {args.threads}, expected >= 1")
+        torch.set_num_threads(args.threads)
+
+        try:
+            return getattr(experiments, f"{args.command}_command")(args)
+        except (ValueError, FileNotFoundError) as e:
+            parser.error(str(e))
 
     if args.command in ("tasks", "collect", "eval", "render"):
         from .envs import commands

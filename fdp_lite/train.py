@@ -32,11 +32,13 @@ def lr_factor(step, steps, warmup):
 
 
 def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(0.95, 0.999), grad_clip=1.0,
-        ema_power=0.75, params=None, figure=None, seed=0, progress=True, desc="train", log_every=10):
+        ema_power=0.75, params=None, figure=None, seed=0, progress=True, desc="train", log_every=10,
+        callback=None, callback_every=None):
     """Train `model` (anything with `compute_loss(batch)`) for `steps` gradient steps.
 
     batch_fn(generator) -> batch draws one batch; `params` limits what is trained (default: all
-    parameters that require grad); `figure` is a `fdp_lite.viz` figure that receives the loss.
+    parameters that require grad); `figure` is a `fdp_lite.viz` figure that receives the loss;
+    `callback(step, result)` runs every `callback_every` steps and after the last (e.g. validation).
     """
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps: got {steps!r}, expected an integer >= 1")
@@ -78,6 +80,8 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
                 from .viz.plots import log_scalar
 
                 log_scalar(figure, "loss", value, step)
+        if callback is not None and ((step + 1) % (callback_every or steps) == 0 or step == steps - 1):
+            callback(step + 1, result)
     model.eval()
     result.seconds = time.perf_counter() - start
     return result

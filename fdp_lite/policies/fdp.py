@@ -58,9 +58,9 @@ class FactorizedDiffusionPolicy(Policy):
     def num_components(self):
         return self.components.members
 
-    def weights(self, obs, mask=None):
-        """Router weights (B, K) for raw observations (B, To, Do)."""
-        return self.router(self.features(self.check_obs(obs)), mask)
+    def weights(self, obs, mask=None, image=None):
+        """Router weights (B, K) for raw observations (B, To, Do) (and images, if the policy uses them)."""
+        return self.router(self.features(self.check_obs(obs), image), mask)
 
     def component_eps(self, x, t, cond):
         """ε of every component: (K, B, H, Da), in one batched call."""
