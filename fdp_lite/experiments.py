@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from .budget import check as check_budget
-from .paths import REPO, build_dir
+from .paths import build_dir
 
 # Step counts per budget. Validation MSE is measured `val_points` times over a run.
 ARM_BUDGET = {

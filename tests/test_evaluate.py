@@ -2,7 +2,6 @@
 sequential for a deterministic agent, videos, and bad checkpoints."""
 import json
 
-import numpy as np
 import pytest
 import torch
 

@@ -1,6 +1,5 @@
 """The arm-suite train command: what it writes, and its bad input."""
 import json
-import warnings
 
 import pytest
 import torch
@@ -19,14 +18,6 @@ def demos_dir(tmp_path_factory):
     for task in ("reach", "cube-blue"):
         collect(task, 3, seed=0, out=d / f"{task}.npz", progress=False)
     return d
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_train_writes_checkpoint_and_log(demos_dir, tmp_path):

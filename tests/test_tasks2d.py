@@ -16,16 +16,6 @@ def gen(seed=0):
     return torch.Generator().manual_seed(seed)
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny networks: one thread is about as fast as two, and cannot stall on a busy second core
-    (batched K-member matmuls with 2 threads slow down many times when another process holds a core)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 # ------------------------------------------------------------------ the task
 def test_sample_shapes_dtype_and_range():
     obs, action = tasks2d.sample(1000, gen())
@@ -133,7 +123,7 @@ def test_energy_distance_separates_exact_from_unimodal():
     assert gauss["mean"] > 0.03
 
 
-def test_short_fdp_training_beats_untrained_and_the_gaussian(one_thread):
+def test_short_fdp_training_beats_untrained_and_the_gaussian():
     torch.manual_seed(0)
     policy = make_policy("fdp", tasks2d.config())
     grid = tasks2d.obs_grid(4)

@@ -1,5 +1,4 @@
 """fdp_lite.toy2d: exact densities, grid products, metrics, correctors; and the 01/02 exercise checks."""
-import math
 
 import pytest
 import torch
@@ -9,15 +8,6 @@ from fdp_lite.diffusion import NoiseSchedule
 from fdp_lite.exercises import ExerciseError
 from fdp_lite.exercises import ddpm as ex_ddpm
 from fdp_lite.exercises import poe as ex_poe
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """These are many tiny tensor ops: on a small shared CPU, thread hand-offs cost more than they save."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def gen(seed=0):

@@ -9,7 +9,6 @@ from fdp_lite.nets import ImageEncoder
 from fdp_lite.policies import PolicyConfig, make_policy
 from fdp_lite.train import fit
 
-torch.set_num_threads(1)
 
 IMG = (3, 84, 84)
 CFG = PolicyConfig(obs_dim=4, action_dim=2, horizon=8, n_action_steps=4, width=64, depth=2, step_dim=16,
