@@ -373,14 +373,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         self.episode_of = torch.as_tensor(np.concatenate(episode))
         self.obs = torch.as_tensor(d.obs)
         self.action = torch.as_tensor(d.action)
-
-    @property
-    def obs_dim(self):
-        return self.obs.shape[1]
-
-    @property
-    def action_dim(self):
-        return self.action.shape[1]
+        self.obs_dim, self.action_dim = d.obs_dim, d.action_dim
 
     def __len__(self):
         return len(self.index)
