@@ -36,10 +36,15 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--video", default=None, help="write an mp4 of the first episodes to this folder")
     p.add_argument("--json", action="store_true")
-    p = sub.add_parser("render", help="a meshcat replay of one expert episode, as offline HTML")
+    p = sub.add_parser("render", help="a meshcat replay of one expert episode (or, with --checkpoint and "
+                       "--components, of each FDP component), as offline HTML")
     p.add_argument("--task", required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="the .html file to write (under build/)")
+    p.add_argument("--checkpoint", default=None, help="an FDP checkpoint (with --components)")
+    p.add_argument("--components", action="store_true",
+                   help="each component's sampled chunk (<out>) and rollout (<out stem>_rollouts.html), and the "
+                   "composition's; needs --checkpoint")
     p = sub.add_parser("train", help="train one policy on arm-task demonstrations")
     p.add_argument("--suite", default="arm")
     p.add_argument("--tasks", required=True, help="comma-separated task names")
@@ -50,10 +55,12 @@ def main(argv=None):
     p.add_argument("--demos", default=None, help="folder of <task>.npz demonstrations (default: collect into build/demos)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (small networks: 1 is fastest and steady)")
     p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
-    p.add_argument("experiment", choices=("arm-multitask",))
+    p.add_argument("experiment", choices=("arm-multitask", "arm-recipe"))
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--out", default="data/results/arm_multitask.json")
+    p.add_argument("--out", default="data/results/arm_multitask.json",
+                   help="the results JSON (arm-recipe: default data/results/arm_recipe.json)")
+    p.add_argument("--jobs", type=int, default=2, help="(policy, seed) jobs run at once, one CPU thread each")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (small networks: 1 is fastest and steady)")
     args = parser.parse_args(argv)
 

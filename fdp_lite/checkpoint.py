@@ -6,19 +6,19 @@ from pathlib import Path
 
 import torch
 
+from .paths import replace_atomically
 from .policies import POLICIES, PolicyConfig, make_policy
 
 FORMAT_VERSION = 1
 
 
 def save_checkpoint(path, policy, extra=None):
-    """Write `policy` (use the EMA copy) to `path`; `extra` is a dict of plain values (e.g. metrics)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format_version": FORMAT_VERSION, "kind": policy.kind, "config": policy.config.to_dict(),
-                "state_dict": {k: v.detach().cpu() for k, v in policy.state_dict().items()},
-                "extra": extra or {}}, path)
-    return path
+    """Write `policy` (use the EMA copy) to `path`; `extra` is a dict of plain values (e.g. metrics).
+    The file is written to a temporary name and renamed, so a run cut off mid-write leaves no
+    truncated checkpoint behind."""
+    blob = {"format_version": FORMAT_VERSION, "kind": policy.kind, "config": policy.config.to_dict(),
+            "state_dict": {k: v.detach().cpu() for k, v in policy.state_dict().items()}, "extra": extra or {}}
+    return replace_atomically(path, lambda tmp: torch.save(blob, tmp))
 
 
 def load_checkpoint(path, kind=None, device="cpu"):
@@ -26,7 +26,12 @@ def load_checkpoint(path, kind=None, device="cpu"):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"path: got {str(path)!r}, expected an existing checkpoint file")
-    ckpt = torch.load(path, map_location=device, weights_only=True)
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=True)
+    except Exception as e:  # truncated / corrupted files fail inside torch's zip or unpickler
+        raise ValueError(f"checkpoint {path}: got a file torch cannot read ({type(e).__name__}: "
+                         f"{str(e).split('.')[0] if str(e) else 'no message'}), expected an fdp_lite checkpoint: "
+                         f"it may be truncated or corrupted; train it again") from None
     if not isinstance(ckpt, dict) or "format_version" not in ckpt:
         raise ValueError(f"checkpoint {path}: got no 'format_version', expected an fdp_lite checkpoint")
     if ckpt["format_version"] != FORMAT_VERSION:

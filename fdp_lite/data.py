@@ -11,6 +11,9 @@ All episodes of one file are concatenated along time; `episode_ends` marks the b
     action          (T, Da)  float32  the expert's action at that step (6 absolute arm joint
                                       targets + 1 gripper command in [-1, 1])
     ee_pos          (T, 3)   float32  the pinch site's position at that step (for drawing paths)
+    ee_action       (T, 5)   float32  the same action as an end-effector target ("ee" action space):
+                                      pinch position and hand yaw that the joint targets put the
+                                      hand at (forward kinematics) + the gripper command (optional)
     episode_ends    (E,)     int64    cumulative: episode i is rows [ends[i-1], ends[i]) (ends[-1] = T)
     task            (E,)     str      the task of each episode
     mode            (E,)     int64    which mode the expert took in each episode (0 for unimodal tasks)
@@ -56,6 +59,7 @@ class Demos:
     modes: np.ndarray
     seeds: np.ndarray
     ee_pos: np.ndarray = None
+    ee_action: np.ndarray = None
     metadata: dict = field(default_factory=dict)
     path: str = None
 
@@ -69,6 +73,9 @@ class Demos:
         if self.ee_pos is None:
             self.ee_pos = np.full((len(self.obs), 3), np.nan, np.float32)
         self.ee_pos = np.asarray(self.ee_pos, np.float32)
+        if self.ee_action is None:
+            self.ee_action = np.full((len(self.obs), 5), np.nan, np.float32)
+        self.ee_action = np.asarray(self.ee_action, np.float32)
         _validate(self, self.path or "demos")
 
     @property
@@ -95,13 +102,24 @@ class Demos:
     def episode_lengths(self):
         return self.episode_ends - self.episode_starts
 
+    def actions(self, action_space="joint"):
+        """The actions (T, Da) in one action space: "joint" (`action`) or "ee" (`ee_action`)."""
+        if action_space == "joint":
+            return self.action
+        if action_space != "ee":
+            raise ValueError(f"action_space: got {action_space!r}, expected 'joint' or 'ee'")
+        if not np.isfinite(self.ee_action).all():
+            raise ValueError(f"action_space: got 'ee', but {self.path or 'these demos'} hold no end-effector "
+                             f"actions (collected before they were recorded): collect them again")
+        return self.ee_action
+
     def episode(self, i):
-        """Episode i as a dict: obs (T, Do), action (T, Da), ee_pos (T, 3), task, mode, seed."""
+        """Episode i as a dict: obs (T, Do), action (T, Da), ee_pos (T, 3), ee_action (T, 5), task, mode, seed."""
         if not 0 <= i < self.n_episodes:
             raise IndexError(f"episode: got {i}, expected 0 <= i < {self.n_episodes}")
         a, b = self.episode_starts[i], self.episode_ends[i]
         return {"obs": self.obs[a:b], "action": self.action[a:b], "ee_pos": self.ee_pos[a:b],
-                "task": str(self.tasks[i]), "mode": int(self.modes[i]), "seed": int(self.seeds[i])}
+                "ee_action": self.ee_action[a:b], "task": str(self.tasks[i]), "mode": int(self.modes[i]), "seed": int(self.seeds[i])}
 
     def select(self, tasks):
         """Only the episodes of these tasks (a name or a list of names)."""
@@ -132,7 +150,8 @@ def concat(demos_list):
                  tasks=np.concatenate([d.tasks for d in demos_list]),
                  modes=np.concatenate([d.modes for d in demos_list]),
                  seeds=np.concatenate([d.seeds for d in demos_list]),
-                 ee_pos=np.concatenate([d.ee_pos for d in demos_list]), metadata=meta)
+                 ee_pos=np.concatenate([d.ee_pos for d in demos_list]),
+                 ee_action=np.concatenate([d.ee_action for d in demos_list]), metadata=meta)
 
 
 def _from_episodes(demos, keep):
@@ -142,7 +161,8 @@ def _from_episodes(demos, keep):
     return Demos(obs=np.concatenate([e["obs"] for e in eps]), action=np.concatenate([e["action"] for e in eps]),
                  episode_ends=np.cumsum([len(e["obs"]) for e in eps]), tasks=[e["task"] for e in eps],
                  modes=[e["mode"] for e in eps], seeds=[e["seed"] for e in eps],
-                 ee_pos=np.concatenate([e["ee_pos"] for e in eps]), metadata=dict(demos.metadata))
+                 ee_pos=np.concatenate([e["ee_pos"] for e in eps]),
+                 ee_action=np.concatenate([e["ee_action"] for e in eps]), metadata=dict(demos.metadata))
 
 
 def _validate(d, where):
@@ -155,6 +175,8 @@ def _validate(d, where):
         bad("action", f"shape {d.action.shape}", f"({len(d.obs)}, action_dim)")
     if d.ee_pos.shape != (len(d.obs), 3):
         bad("ee_pos", f"shape {d.ee_pos.shape}", f"({len(d.obs)}, 3)")
+    if d.ee_action.shape != (len(d.obs), 5):
+        bad("ee_action", f"shape {d.ee_action.shape}", f"({len(d.obs)}, 5)")
     ends = d.episode_ends
     if ends.ndim != 1 or len(ends) == 0:
         bad("episode_ends", f"shape {ends.shape}", "(E,) with E >= 1")
@@ -174,12 +196,17 @@ def save_demos(demos, path):
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"out: got {str(path)!r}, expected a path ending in .npz")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    from .paths import replace_atomically
+
     meta = {**demos.metadata, "obs_dim": demos.obs_dim, "action_dim": demos.action_dim}
-    np.savez_compressed(path, format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION, np.int64),
-                        obs=demos.obs, action=demos.action, ee_pos=demos.ee_pos, episode_ends=demos.episode_ends,
-                        task=demos.tasks, mode=demos.modes, seed=demos.seeds, metadata=np.array(json.dumps(meta)))
-    return path
+
+    def write(tmp):
+        with open(tmp, "wb") as f:  # a file object: numpy would otherwise append .npz to the temp name
+            np.savez_compressed(f, format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION, np.int64),
+                                obs=demos.obs, action=demos.action, ee_pos=demos.ee_pos,
+                                ee_action=demos.ee_action, episode_ends=demos.episode_ends, task=demos.tasks,
+                                mode=demos.modes, seed=demos.seeds, metadata=np.array(json.dumps(meta)))
+    return replace_atomically(path, write)
 
 
 def load_demos(path):
@@ -210,7 +237,7 @@ def load_demos(path):
             raise ValueError(f"demonstration file {path}: got metadata that is not JSON, expected a JSON object") from e
         return Demos(obs=f["obs"], action=f["action"], episode_ends=f["episode_ends"], tasks=f["task"],
                      modes=f["mode"], seeds=f["seed"], ee_pos=f["ee_pos"] if "ee_pos" in f.files else None,
-                     metadata=meta, path=str(path))
+                     ee_action=f["ee_action"] if "ee_action" in f.files else None, metadata=meta, path=str(path))
 
 
 def as_demos(demos):
@@ -229,15 +256,18 @@ def record_episode(env, expert, seed):
     """Run the expert for one episode from env.reset(seed); the episode's arrays and outcome."""
     obs = env.reset(seed=seed)
     expert.reset(env)
-    o, a, ee = [], [], []
+    o, a, ee, ea = [], [], [], []
     done, success = False, False
     while not done:
         action = np.asarray(expert.act(env), np.float32)
         o.append(np.asarray(obs, np.float32))
         a.append(action)
         ee.append(np.asarray(env.ee_pos(), np.float32))
+        pos, yaw = env.hand_pose(action[:6])  # the same target as an end-effector pose
+        ea.append(np.r_[pos, yaw, action[6]].astype(np.float32))
         obs, success, done, _ = env.step(action)
-    return {"obs": np.stack(o), "action": np.stack(a), "ee_pos": np.stack(ee), "success": bool(success),
+    return {"obs": np.stack(o), "action": np.stack(a), "ee_pos": np.stack(ee), "ee_action": np.stack(ea),
+            "success": bool(success),
             "mode": int(getattr(expert, "mode", 0)), "seed": int(seed), "length": len(o)}
 
 
@@ -281,6 +311,7 @@ def collect(task, episodes, seed=0, out=None, progress=True):
                     "task", "episodes_tried", "successes", "seed", "seconds")}}
         demos = Demos(obs=np.concatenate([e["obs"] for e in kept]), action=np.concatenate([e["action"] for e in kept]),
                       ee_pos=np.concatenate([e["ee_pos"] for e in kept]),
+                      ee_action=np.concatenate([e["ee_action"] for e in kept]),
                       episode_ends=np.cumsum([e["length"] for e in kept]), tasks=[task] * len(kept),
                       modes=[e["mode"] for e in kept], seeds=[e["seed"] for e in kept], metadata=meta)
         if out is not None:
@@ -359,9 +390,10 @@ class SequenceDataset(torch.utils.data.Dataset):
     `fdp_lite.train.fit` drawing B windows uniformly at random.
     """
 
-    def __init__(self, demos, n_obs_steps=2, horizon=16, n_action_steps=8):
+    def __init__(self, demos, n_obs_steps=2, horizon=16, n_action_steps=8, action_space="joint"):
         _check_windows(n_obs_steps, horizon, n_action_steps)
         self.demos = as_demos(demos)
+        self.action_space = action_space
         self.n_obs_steps, self.horizon, self.n_action_steps = n_obs_steps, horizon, n_action_steps
         d = self.demos
         rows, episode = [], []
@@ -372,8 +404,8 @@ class SequenceDataset(torch.utils.data.Dataset):
         self.index = torch.as_tensor(np.concatenate(rows))  # (N, H) rows into the flat arrays
         self.episode_of = torch.as_tensor(np.concatenate(episode))
         self.obs = torch.as_tensor(d.obs)
-        self.action = torch.as_tensor(d.action)
-        self.obs_dim, self.action_dim = d.obs_dim, d.action_dim
+        self.action = torch.as_tensor(d.actions(action_space))
+        self.obs_dim, self.action_dim = d.obs_dim, self.action.shape[1]
 
     def __len__(self):
         return len(self.index)
@@ -387,15 +419,24 @@ class SequenceDataset(torch.utils.data.Dataset):
         idx = self.index[rows]
         return {"obs": self.obs[idx[:, : self.n_obs_steps]], "action": self.action[idx]}
 
-    def batch_fn(self, batch_size):
-        """A function generator -> batch of `batch_size` random windows (for fdp_lite.train.fit)."""
+    def batch_fn(self, batch_size, balance_tasks=False):
+        """A function generator -> batch of `batch_size` random windows (for fdp_lite.train.fit).
+        Windows are drawn uniformly, or with `balance_tasks` each task's windows in equal share
+        (a task with short episodes, like reach, is otherwise drawn rarely)."""
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size: got {batch_size!r}, expected an integer >= 1")
         n = len(self)
+        if not balance_tasks:
+            def draw(generator=None):
+                return self.gather(torch.randint(0, n, (batch_size,), generator=generator))
+            return draw
+        task_of = np.asarray(self.demos.tasks)[self.episode_of.numpy()]
+        names, inverse, counts = np.unique(task_of, return_inverse=True, return_counts=True)
+        weights = torch.as_tensor(1.0 / counts[inverse], dtype=torch.float64)
 
-        def draw(generator=None):
-            return self.gather(torch.randint(0, n, (batch_size,), generator=generator))
-        return draw
+        def draw_balanced(generator=None):
+            return self.gather(torch.multinomial(weights, batch_size, replacement=True, generator=generator))
+        return draw_balanced
 
     def policy_sizes(self):
         """The PolicyConfig arguments this dataset fixes."""
@@ -409,13 +450,24 @@ class SequenceDataset(torch.utils.data.Dataset):
 
 def fit_normalizer(policy_or_normalizer, demos):
     """Fit the per-dimension min/max normalizer (data -> [-1, 1]) to the demonstrations' obs and
-    actions. Given a policy, its own normalizer is fitted (so checkpoints carry it). Returns it."""
+    actions. Given a policy, its own normalizer is fitted (so checkpoints carry it). Returns it.
+    A policy with relative actions (`config.action_relative_to`) is fitted on the relative
+    chunks of every window of `demos` (a SequenceDataset)."""
     norm = getattr(policy_or_normalizer, "normalizer", policy_or_normalizer)
+    policy = policy_or_normalizer if norm is not policy_or_normalizer else None
+    if policy is not None and policy.config.action_relative_to:
+        if not isinstance(demos, SequenceDataset):
+            raise ValueError("demos: got raw demonstrations, expected a SequenceDataset for a policy with "
+                             "relative actions (their range depends on the windows)")
+        windows = demos.gather(torch.arange(len(demos)))
+        return norm.fit(obs=demos.demos.obs, action=policy.relative(windows["obs"], windows["action"]))
     if not hasattr(norm, "fit"):
         raise ValueError(f"policy_or_normalizer: got {type(policy_or_normalizer).__name__}, "
                          f"expected a policy or a fdp_lite.normalizer.Normalizer")
     d = demos.demos if isinstance(demos, SequenceDataset) else as_demos(demos)
-    if norm.obs_scale.numel() != d.obs_dim or norm.action_scale.numel() != d.action_dim:
-        raise ValueError(f"demos: got obs_dim {d.obs_dim}, action_dim {d.action_dim}, expected the normalizer's "
+    action_dim = demos.action_dim if isinstance(demos, SequenceDataset) else d.action_dim
+    if norm.obs_scale.numel() != d.obs_dim or norm.action_scale.numel() != action_dim:
+        raise ValueError(f"demos: got obs_dim {d.obs_dim}, action_dim {action_dim}, expected the normalizer's "
                          f"{norm.obs_scale.numel()}, {norm.action_scale.numel()}")
-    return norm.fit(obs=d.obs, action=d.action)
+    action = demos.action if isinstance(demos, SequenceDataset) else d.action
+    return norm.fit(obs=d.obs, action=action)

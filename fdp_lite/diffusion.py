@@ -1,6 +1,8 @@
 """Noise schedule, forward noising and the two reverse steps (DDPM ancestral, DDIM).
 
-Epsilon prediction throughout. The formulas follow Ho et al. (DDPM) and Song et al. (DDIM);
+The reverse steps take ε; a denoiser that predicts the clean sample x0 instead ("sample"
+prediction) is turned into ε with `eps_from_x0` (ε and x0 are affine in each other at a fixed
+step). The formulas follow Ho et al. (DDPM) and Song et al. (DDIM);
 the defaults (100 training steps, `squaredcos_cap_v2` betas, `fixed_small` variance,
 clip of the predicted clean sample to [-1, 1], "leading" timestep spacing) are Diffusion
 Policy's, and tests check each step against diffusers' schedulers to 1e-5.
@@ -56,6 +58,22 @@ class NoiseSchedule:
         """Forward noising: x_t for a batch of clean samples x0 (B, ...) at integer steps t (B,)."""
         ab = self.alphas_cumprod.to(x0.device)[t].view(-1, *([1] * (x0.dim() - 1)))
         return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+
+    def _ab(self, t, x):
+        """ᾱ_t for an integer step or a (B,) tensor of steps, shaped to broadcast against x."""
+        if torch.is_tensor(t) and t.dim() > 0:
+            return self.alphas_cumprod.to(x.device)[t].view(-1, *([1] * (x.dim() - 1)))
+        return self.alpha_bar(int(t)).to(x.device)
+
+    def eps_from_x0(self, x_t, x0, t):
+        """The ε that x_t and a predicted clean sample x0 imply at step t (int or (B,) steps)."""
+        ab = self._ab(t, x_t)
+        return (x_t - ab.sqrt() * x0) / (1 - ab).sqrt()
+
+    def x0_from_eps(self, x_t, eps, t):
+        """The clean sample (unclipped) that x_t and ε imply at step t (int or (B,) steps)."""
+        ab = self._ab(t, x_t)
+        return (x_t - (1 - ab).sqrt() * eps) / ab.sqrt()
 
     def predict_x0(self, x_t, eps, t):
         """The clean sample implied by ε at step t, clipped when `clip_sample`."""

@@ -44,10 +44,12 @@ def wilson_interval(successes, n, z=1.96):
 # -- agents: what the evaluator asks for each chunk -----------------------------------------------
 class PolicyAgent:
     """A fdp_lite policy, with a To-step observation history per episode (and, for a policy with
-    `config.image_shape`, a To-step history of env.image_obs() camera images)."""
+    `config.image_shape`, a To-step history of env.image_obs() camera images). `options` go to
+    every predict_action call (e.g. {"component": 0}: one FDP component alone)."""
 
-    def __init__(self, policy, seed=0):
+    def __init__(self, policy, seed=0, options=None):
         self.policy = policy.eval()
+        self.options = dict(options or {})
         c = policy.config
         self.To, self.Ta = c.n_obs_steps, c.n_action_steps
         self.generator = torch.Generator(device=policy.device).manual_seed(seed)
@@ -82,7 +84,7 @@ class PolicyAgent:
         if self.image_shape:
             extra["image"] = torch.as_tensor(np.stack([np.stack(self.images[i]) for i in live]), device=self.policy.device)
         with torch.no_grad():
-            actions = self.policy.predict_action(obs, generator=self.generator, **extra)
+            actions = self.policy.predict_action(obs, generator=self.generator, **extra, **self.options)
         return actions.cpu().numpy()
 
 
@@ -132,7 +134,7 @@ def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2,
     """
     task, episodes, seed = _check_args(task, episodes, seed)
     start = time.perf_counter()
-    envs = env_pool(task, episodes)
+    envs = env_pool(task, episodes, _action_space(agent))
     return _run(agent, task, list(range(episodes)), seed, lambda i: envs[i], lockstep=True, start=start,
                 video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
@@ -141,7 +143,7 @@ def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_
     """The same episodes as `evaluate`, played one after another in one environment."""
     task, episodes, seed = _check_args(task, episodes, seed)
     start = time.perf_counter()
-    env = env_pool(task, 1)[0]
+    env = env_pool(task, 1, _action_space(agent))[0]
     return _run(agent, task, list(range(episodes)), seed, lambda i: env, lockstep=False, start=start,
                 video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
@@ -149,15 +151,21 @@ def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_
 _POOL = {}
 
 
-def env_pool(task, n):
-    """n environments of `task`, built once per process and reused (every episode starts with
-    reset(seed), which sets the whole state; building one takes ~60 ms)."""
+def env_pool(task, n, action_space="joint"):
+    """n environments of `task` reading actions in `action_space`, built once per process and
+    reused (every episode starts with reset(seed), which sets the whole state; building one takes
+    ~60 ms)."""
     from .envs.arm import make_env
 
-    pool = _POOL.setdefault(task, [])
+    pool = _POOL.setdefault((task, action_space), [])
     while len(pool) < n:
-        pool.append(make_env(task))
+        pool.append(make_env(task, action_space=action_space))
     return pool[:n]
+
+
+def _action_space(agent):
+    """The action space a policy's actions are in ("joint" for the experts and older policies)."""
+    return getattr(getattr(agent, "config", None), "action_space", "joint")
 
 
 def _check_args(task, episodes, seed):

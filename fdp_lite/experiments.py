@@ -17,19 +17,57 @@ import numpy as np
 import torch
 
 from .budget import check as check_budget
-from .paths import build_dir
+from .paths import build_dir, write_json_atomic
 
 # Step counts per budget. Validation MSE is measured `val_points` times over a run.
 ARM_BUDGET = {
     "fast": dict(demos=3, steps=20, batch=32, eval_episodes=3, val_points=2),
-    "course": dict(demos=50, steps=8000, batch=256, eval_episodes=40, val_points=16),
-    "full": dict(demos=100, steps=50000, batch=256, eval_episodes=100, val_points=25),
+    "course": dict(demos=200, steps=8000, batch=256, eval_episodes=40, val_points=16),
+    "full": dict(demos=500, steps=50000, batch=256, eval_episodes=100, val_points=25),
 }
+# Why these course settings (chosen on validation seeds by `reproduce arm-recipe`, see
+# data/results/arm_recipe.json): ARM_RECIPE_REASON, filled in from that study.
+ARM_RECIPE_REASON = "see data/results/arm_recipe.json"
 # The arm policy: FDP with K=4 FiLM-MLP components; the others are width-matched to its size.
 ARM_POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim", num_inference_steps=10)
+# How actions, observations and the diffusion target are represented (the recipe study's knobs):
+#   prediction  "sample" (the clean chunk) or "epsilon" (the noise)
+#   action      "joint_abs" (absolute joint targets, the paper's), "joint_rel" (minus the current
+#               joints) or "ee_rel" (pinch-site position + hand yaw minus the current hand pose,
+#               executed through the env's IK controller)
+#   obs         "all" or "absolute" (without the object-minus-hand positions rel_*)
+#   gripper     "raw" (the sampled command) or "binary" (snapped to -1 / +1)
+#   balance     draw each task's windows in equal share (else windows uniformly)
+ARM_RECIPE = dict(prediction="sample", action="ee_rel", obs="all", gripper="raw", balance=True)
 LR = 1e-3
 EVAL_SEED = 100_000  # evaluation episodes use env seeds from here on (demos use 0 .. demos-1)
+VAL_SEED = 50_000    # validation-seed episodes (the recipe study) use env seeds from here on
 VAL_FRACTION = 0.1
+DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-dim observation, ee actions)
+
+
+def recipe_config(recipe, obs_dim):
+    """The PolicyConfig fields a recipe sets (action space, relative dims, obs dims, target)."""
+    from .envs.arm import ACTION_SPACES, OBS_LAYOUT
+
+    r = {**ARM_RECIPE, **recipe}
+    space = "ee" if r["action"].startswith("ee") else "joint"
+    da = ACTION_SPACES[space]
+    if r["action"] == "joint_rel":
+        rel = tuple(range(OBS_LAYOUT["arm_qpos"].start, OBS_LAYOUT["arm_qpos"].stop)) + (-1,)
+    elif r["action"] == "ee_rel":
+        rel = tuple(range(OBS_LAYOUT["pinch_pos"].start, OBS_LAYOUT["pinch_pos"].stop)) + (OBS_LAYOUT["hand_yaw"].start, -1)
+    elif r["action"] in ("joint_abs", "ee_abs"):
+        rel = ()
+    else:
+        raise ValueError(f"recipe action: got {r['action']!r}, expected joint_abs, joint_rel, ee_abs or ee_rel")
+    if r["obs"] not in ("all", "absolute"):
+        raise ValueError(f"recipe obs: got {r['obs']!r}, expected 'all' or 'absolute'")
+    if r["gripper"] not in ("raw", "binary"):
+        raise ValueError(f"recipe gripper: got {r['gripper']!r}, expected 'raw' or 'binary'")
+    obs_indices = () if r["obs"] == "all" else tuple(i for i in range(obs_dim) if i < OBS_LAYOUT["rel_red"].start)
+    return dict(prediction=r["prediction"], action_space=space, action_relative_to=rel,
+                binary_action_dims=(da - 1,) if r["gripper"] == "binary" else (), obs_indices=obs_indices)
 
 
 def _tasks(tasks):
@@ -58,7 +96,7 @@ def demo_paths(tasks, episodes, demos_dir=None, progress=True):
                                         f"(found {found or 'nothing'}); collect them with "
                                         f"`python -m fdp_lite collect --task {task} --episodes N --out {path}`")
         else:
-            path = build_dir("demos") / f"{task}_{episodes}.npz"
+            path = build_dir("demos") / f"{task}_{episodes}_v{DEMOS_VERSION}.npz"
             if not path.exists():
                 collect(task, episodes, seed=0, out=path, progress=progress)
         paths.append(path)
@@ -79,11 +117,13 @@ def split_episodes(demos, fraction=VAL_FRACTION):
     return _from_episodes(demos, np.flatnonzero(~val)), (_from_episodes(demos, np.flatnonzero(val)) if val.any() else None)
 
 
-def arm_config(kind, sizes):
-    """The PolicyConfig for `kind` on data of these sizes, parameter-matched to FDP."""
+def arm_config(kind, sizes, recipe=None, width=None):
+    """The PolicyConfig for `kind` on data of these sizes under a recipe, parameter-matched to FDP
+    (FDP's component width `width`, default ARM_POLICY's)."""
     from .policies import PolicyConfig, make_policy, match_params
 
-    cfg = PolicyConfig(**sizes, **ARM_POLICY)
+    policy = {**ARM_POLICY, **({"width": width} if width else {})}
+    cfg = PolicyConfig(**sizes, **policy, **recipe_config(recipe or {}, sizes["obs_dim"]))
     return cfg if kind == "fdp" else match_params(kind, cfg, make_policy("fdp", cfg))
 
 
@@ -92,37 +132,48 @@ def validation_mse(policy, batch, seed=0):
     """MSE between sampled and demonstrated action chunks, in normalized units."""
     pred = policy.sample(batch["obs"], generator=torch.Generator().manual_seed(seed))
     norm = policy.normalizer
-    return torch.mean((norm.normalize(pred, "action") - norm.normalize(batch["action"], "action")) ** 2).item()
+    return torch.mean((norm.normalize(policy.relative(batch["obs"], pred), "action")
+                       - norm.normalize(policy.relative(batch["obs"], batch["action"]), "action")) ** 2).item()
 
 
-def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progress=True):
+def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progress=True, recipe=None):
     """Train one policy on the demonstrations of `tasks`; writes the checkpoint (EMA weights) and
-    a training log `<out>.log.json`. Returns the log."""
+    a training log `<out>.log.json`. Returns the log.
+
+    `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps`
+    (and `width`, FDP's component width) -- the recipe study's rows."""
     from .checkpoint import save_checkpoint
     from .data import SequenceDataset, concat, fit_normalizer, load_demos
     from .policies import POLICIES, make_policy
     from .train import fit
 
-    b = ARM_BUDGET[check_budget(budget)]
+    b = {**ARM_BUDGET[check_budget(budget)]}
+    recipe = dict(recipe or {})
+    for k in ("demos", "steps"):
+        b[k] = recipe.pop(k, b[k])
+    width = recipe.pop("width", None)
     if kind not in POLICIES:
         raise ValueError(f"policy: got {kind!r}, expected one of {sorted(POLICIES)}")
     names, held_out = _tasks(tasks)
     if held_out:
         warnings.warn(f"tasks: {held_out} are held out for adaptation (split 'adapt'); training on them "
                       f"leaks the adaptation tasks into pretraining", stacklevel=2)
+    full_recipe = {**ARM_RECIPE, **recipe}
     out = Path(out) if out else build_dir("checkpoints") / f"arm_{kind}_s{seed}.pt"
     demos = concat([load_demos(p) for p in demo_paths(names, b["demos"], demos_dir, progress)])
     train_demos, val_demos = split_episodes(demos)
-    data = SequenceDataset(train_demos)
+    space = recipe_config(full_recipe, demos.obs_dim)["action_space"]
+    data = SequenceDataset(train_demos, action_space=space)
     torch.manual_seed(seed)
-    policy = make_policy(kind, arm_config(kind, data.policy_sizes()))
+    policy = make_policy(kind, arm_config(kind, data.policy_sizes(), full_recipe, width))
     fit_normalizer(policy, data)
     val_batch = None
     if val_demos is not None:
-        val = SequenceDataset(val_demos)
+        val = SequenceDataset(val_demos, action_space=space)
         rows = torch.randperm(len(val), generator=torch.Generator().manual_seed(0))[:256]
         val_batch = val.gather(rows)
     log = {"tasks": names, "policy": kind, "budget": budget, "seed": seed, "params": policy.num_params(),
+           "recipe": full_recipe, "demos_per_task": b["demos"],
            "config": policy.config.to_dict(), "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
            "steps": b["steps"], "batch": b["batch"], "lr": LR, "val_mse": []}
@@ -132,13 +183,15 @@ def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progre
             log["val_mse"].append({"step": step, "epoch": round(step * b["batch"] / len(data), 2),
                                    "mse": round(validation_mse(result.ema, val_batch), 5)})
 
-    result = fit(policy, data.batch_fn(b["batch"]), b["steps"], lr=LR, seed=seed, progress=progress,
-                 desc=f"train {kind}", callback=validate, callback_every=max(1, b["steps"] // b["val_points"]))
+    result = fit(policy, data.batch_fn(b["batch"], balance_tasks=full_recipe["balance"]), b["steps"], lr=LR,
+                 seed=seed, progress=progress, desc=f"train {kind}", callback=validate,
+                 callback_every=max(1, b["steps"] // b["val_points"]))
     log["train_seconds"] = round(result.seconds, 1)
     log["loss"] = [round(x, 5) for x in result.losses]
-    save_checkpoint(out, result.ema, extra={k: log[k] for k in ("tasks", "budget", "seed", "train_seconds", "steps")})
+    save_checkpoint(out, result.ema, extra={k: log[k] for k in ("tasks", "budget", "seed", "train_seconds", "steps",
+                                                                 "recipe", "demos_per_task")})
     log["checkpoint"] = str(out)
-    Path(str(out) + ".log.json").write_text(json.dumps(log))
+    write_json_atomic(Path(str(out) + ".log.json"), log, indent=None)
     result.ema.train_log = log
     return log
 
@@ -153,72 +206,185 @@ def train_command(args):
     return 0
 
 
-def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", "fdp", "sdp", "mode"),
-                            time_limit_minutes=90, progress=True, command=None):
-    """Train each policy on the 4 pretraining tasks for each seed, evaluate each on every task with
-    the batched evaluator, and write the table (JSON) after every policy. Seeds are run in order;
-    when the next seed would push the run past `time_limit_minutes`, the run stops there and the
-    JSON says which seeds ran."""
+# -- reproduce: resumable runs of (policy, seed) jobs, two at a time on a 2-core machine ---------------
+def _job(args):
+    """One job in a worker process: train a policy, evaluate it; returns the result row."""
+    kind, seed, budget, ckpt, recipe, tasks, eval_seed, episodes, samplers = args
+    torch.set_num_threads(1)
     from .checkpoint import load_checkpoint
-    from .envs.registry import task_names
-    from .evaluate import evaluate, wilson_interval
 
-    b = ARM_BUDGET[check_budget(budget)]
+    log = train(tasks, kind, budget, seed, ckpt, progress=False, recipe=recipe)
+    policy = load_checkpoint(ckpt, kind=kind)
+    res = {"seed": seed, "train_seconds": log["train_seconds"], "checkpoint": str(ckpt), "params": log["params"],
+           "width": log["config"]["width"], "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None}
+    for name, options in samplers.items():
+        res[name] = evaluate_tasks(policy, tasks, episodes, eval_seed, options)
+    return res
+
+
+def evaluate_tasks(policy, tasks, episodes, seed, options=None):
+    """Success per task (batched evaluator) with `options` applied to the policy's config (e.g.
+    {"sampler": "ddpm"}); returns {"tasks": {...}, "mean_success", "eval_seconds"}."""
+    from .evaluate import evaluate
+
+    t0 = time.perf_counter()
+    config = policy.config
+    if options:
+        policy.config = config.replace(**options)
+    try:
+        out = {}
+        for task in tasks:
+            r = evaluate(policy, task, episodes, seed=seed, progress=False)
+            out[task] = {"successes": r["successes"], "episodes": r["episodes"], "success_rate": r["success_rate"],
+                         "ci95": [round(x, 3) for x in r["ci95"]],
+                         "mean_length": round(float(np.mean(r["episode_lengths"])), 1)}
+    finally:
+        policy.config = config
+    return {"tasks": out, "mean_success": float(np.mean([v["success_rate"] for v in out.values()])),
+            "eval_seconds": round(time.perf_counter() - t0, 1)}
+
+
+def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
+    """Whether the checkpoint at `path` was trained for exactly this job (kind, seed, recipe, steps,
+    demos, tasks); an unreadable file does not match."""
+    from .checkpoint import load_checkpoint
+
+    if not Path(path).exists():
+        return False
+    try:
+        policy = load_checkpoint(path, kind=kind)
+    except ValueError:
+        return False
+    b = {**ARM_BUDGET[budget], **{k: v for k, v in recipe.items() if k in ("demos", "steps")}}
+    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items() if k not in ("demos", "steps", "width")}}
+    e = policy.extra
+    return (e.get("seed") == seed and e.get("steps") == b["steps"] and e.get("demos_per_task") == b["demos"]
+            and e.get("recipe") == want_recipe and e.get("tasks") == list(tasks) and e.get("budget") == budget
+            and (recipe.get("width") is None or kind != "fdp" or policy.config.width == recipe["width"]))
+
+
+def _collect_job(args):
+    task, episodes = args
+    torch.set_num_threads(1)
+    demo_paths([task], episodes, progress=False)
+    return task, episodes
+
+
+def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=True):
+    """Run `jobs` ({key: job args}) `jobs_at_once` at a time in worker processes; after each one,
+    `on_result(key, result)` updates `table`, which is written to `out` atomically. The
+    demonstrations the jobs need are collected first (each file once)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from .paths import write_json_atomic
+
+    if not jobs:
+        return
+    start = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=min(jobs_at_once, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+        needed = sorted({(task, {**ARM_BUDGET[a[2]], **a[4]}["demos"]) for a in jobs.values() for task in a[5]})
+        missing = [n for n in needed if not (build_dir("demos") / f"{n[0]}_{n[1]}_v{DEMOS_VERSION}.npz").exists()]
+        for task, episodes in pool.map(_collect_job, missing):
+            if progress:
+                print(f"[{time.strftime('%H:%M:%S')}] collected {episodes} demonstrations of {task}", flush=True)
+        futures = {pool.submit(_job, args): key for key, args in jobs.items()}
+        for f in as_completed(futures):
+            key = futures[f]
+            on_result(key, f.result())
+            table["wall_seconds"] = round(table.get("wall_seconds_before", 0.0) + time.perf_counter() - start, 1)
+            write_json_atomic(out, table)
+            if progress:
+                print(f"[{time.strftime('%H:%M:%S')}] done {done_key(key)}", flush=True)
+
+
+def _load_table(out, experiment, budget):
+    """The table already at `out` for this experiment and budget (a resumed run), else None."""
+    try:
+        table = json.loads(Path(out).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    if table.get("experiment_id") != experiment or table.get("budget") != budget:
+        return None
+    return table
+
+
+def _machine():
+    return {"cpu_count": __import__("os").cpu_count(), "threads_per_job": 1, "python": platform.python_version(),
+            "torch": torch.__version__, "platform": platform.platform()}
+
+
+def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", "fdp", "sdp", "mode"),
+                            jobs_at_once=2, progress=True, command=None):
+    """Train each policy on the 4 pretraining tasks for each seed, evaluate each on every task with
+    the batched evaluator (eval seeds EVAL_SEED + 1000 * seed ..), and write the table after every
+    (policy, seed). Resumable: pairs already in the table whose checkpoint exists and matches are
+    skipped (and named)."""
+    from .envs.registry import task_names
+    from .evaluate import wilson_interval
+
+    budget = check_budget(budget)
+    b = ARM_BUDGET[budget]
     if not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 1")
     tasks = task_names("pretrain")
     out = Path(out) if out else build_dir("results") / "arm_multitask.json"
     ckpt_dir = out.parent.parent / "checkpoints" / "arm_multitask" if out.parent.name == "results" else out.parent
-    start = time.perf_counter()
-    table = {"experiment": "arm-multitask: one policy for the 4 pretraining arm tasks, no task id",
-             "command": command or f"python -m fdp_lite reproduce arm-multitask --budget {budget} --seeds {seeds} --out {out}",
-             "budget": budget, "budget_settings": b, "policy_settings": ARM_POLICY, "tasks": tasks,
-             "eval_seeds": f"env seeds {EVAL_SEED}.. {EVAL_SEED + b['eval_episodes'] - 1} per task and seed offset",
-             "machine": {"cpu_threads": torch.get_num_threads(), "python": platform.python_version(),
-                         "torch": torch.__version__, "platform": platform.platform()},
-             "seeds_requested": seeds, "seeds_run": [], "policies": {}}
-    per_seed_seconds = []
-    for seed in range(seeds):
-        elapsed = time.perf_counter() - start
-        if per_seed_seconds and elapsed + max(per_seed_seconds) > time_limit_minutes * 60:
-            table["stopped_early"] = (f"seed {seed} would end past the {time_limit_minutes}-minute limit "
-                                      f"(one seed took {max(per_seed_seconds) / 60:.1f} min); seeds {table['seeds_run']} ran")
-            break
-        t_seed = time.perf_counter()
-        for kind in policies:
+    table = _load_table(out, "arm-multitask", budget) or {}
+    old = table.get("policies", {})
+    table.update({"experiment_id": "arm-multitask",
+                  "experiment": "arm-multitask: one policy for the 4 pretraining arm tasks, no task id",
+                  "command": command or f"python -m fdp_lite reproduce arm-multitask --budget {budget} --seeds {seeds} --out {out}",
+                  "budget": budget, "budget_settings": b, "policy_settings": ARM_POLICY, "recipe": ARM_RECIPE,
+                  "recipe_reason": ARM_RECIPE_REASON, "tasks": tasks,
+                  "eval_seeds": f"env seeds {EVAL_SEED} + 1000 * seed .. + {b['eval_episodes'] - 1} per task",
+                  "machine": _machine(), "seeds_requested": seeds, "policies": {}})
+    table["wall_seconds_before"] = table.get("wall_seconds", 0.0)
+    jobs, skipped = {}, []
+    for kind in policies:
+        row = table["policies"].setdefault(kind, {"per_seed": []})
+        for seed in range(seeds):
             ckpt = ckpt_dir / f"{kind}_s{seed}.pt"
-            log = train(tasks, kind, budget, seed, ckpt, progress=progress)
-            policy = load_checkpoint(ckpt, kind=kind)
-            t_eval = time.perf_counter()
-            row = table["policies"].setdefault(kind, {"params": log["params"], "width": log["config"]["width"],
-                                                      "per_seed": []})
-            res = {"seed": seed, "train_seconds": log["train_seconds"], "checkpoint": str(ckpt),
-                   "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None, "tasks": {}}
-            for task in tasks:
-                r = evaluate(policy, task, b["eval_episodes"], seed=EVAL_SEED + 1000 * seed, progress=False)
-                res["tasks"][task] = {"successes": r["successes"], "episodes": r["episodes"],
-                                      "success_rate": r["success_rate"], "ci95": [round(x, 3) for x in r["ci95"]]}
-            res["mean_success"] = float(np.mean([v["success_rate"] for v in res["tasks"].values()]))
-            res["eval_seconds"] = round(time.perf_counter() - t_eval, 1)
-            row["per_seed"].append(res)
+            prev = [r for r in old.get(kind, {}).get("per_seed", []) if r["seed"] == seed]
+            if prev and _checkpoint_matches(ckpt, kind, seed, {}, budget, tasks):
+                row["per_seed"].append(prev[0])
+                skipped.append(f"{kind} seed {seed}")
+            else:
+                jobs[(kind, seed)] = (kind, seed, budget, ckpt, {}, tasks, EVAL_SEED + 1000 * seed,
+                                      b["eval_episodes"], {"eval": None})
+    if progress:
+        print(f"skipping {len(skipped)} (policy, seed) pairs already done: {', '.join(skipped) or 'none'}; "
+              f"{len(jobs)} to run", flush=True)
+
+    def on_result(key, res):
+        kind, seed = key
+        res.update(res.pop("eval"))
+        row = table["policies"][kind]
+        row["per_seed"] = sorted([r for r in row["per_seed"] if r["seed"] != seed] + [res], key=lambda r: r["seed"])
+        _summarize(row, tasks, wilson_interval)
+        _finish(table)
+
+    for row in table["policies"].values():
+        if row["per_seed"]:
             _summarize(row, tasks, wilson_interval)
-            table["wall_seconds"] = round(time.perf_counter() - start, 1)
-            _write(out, table)
-            if progress:
-                print(f"[seed {seed}] {kind}: mean success {res['mean_success']:.3f}, train {log['train_seconds']} s, "
-                      f"eval {res['eval_seconds']} s", flush=True)
-        per_seed_seconds.append(time.perf_counter() - t_seed)
-        table["seeds_run"].append(seed)
-        table["seconds_per_seed"] = [round(s, 1) for s in per_seed_seconds]
-        _write(out, table)
-    table["wall_seconds"] = round(time.perf_counter() - start, 1)
-    table["ranking_by_mean_success"] = sorted(table["policies"], key=lambda k: -table["policies"][k]["mean_success"])
-    _write(out, table)
+    _finish(table)
+    run_jobs(jobs, table, out, lambda k: f"{k[0]} seed {k[1]}", on_result, jobs_at_once, progress)
+    from .paths import write_json_atomic
+    table.pop("wall_seconds_before", None)
+    write_json_atomic(out, table)
     return table
+
+
+def _finish(table):
+    done = [{r["seed"] for r in row["per_seed"]} for row in table["policies"].values()]
+    table["seeds_run"] = sorted(set.intersection(*done)) if done else []
+    table["ranking_by_mean_success"] = sorted([k for k, r in table["policies"].items() if r["per_seed"]],
+                                              key=lambda k: -table["policies"][k]["mean_success"])
 
 
 def _summarize(row, tasks, wilson_interval):
     """Per task: success pooled over seeds (with its Wilson interval) and the mean over seeds."""
+    row["params"], row["width"] = row["per_seed"][0]["params"], row["per_seed"][0]["width"]
     row["tasks"] = {}
     for task in tasks:
         s = sum(r["tasks"][task]["successes"] for r in row["per_seed"])
@@ -227,19 +393,111 @@ def _summarize(row, tasks, wilson_interval):
                               "mean_over_seeds": float(np.mean([r["tasks"][task]["success_rate"] for r in row["per_seed"]]))}
     row["mean_success"] = float(np.mean([r["mean_success"] for r in row["per_seed"]]))
     row["train_seconds_mean"] = float(np.mean([r["train_seconds"] for r in row["per_seed"]]))
+    row["train_seconds_max"] = float(np.max([r["train_seconds"] for r in row["per_seed"]]))
 
 
-def _write(path, table):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(table, indent=1))
+# -- the recipe study ---------------------------------------------------------------------------------
+# One factor at a time from a base; rows are trained on the 4 pretraining tasks and scored on
+# validation seeds (VAL_SEED ..) and held-out demonstrations only. `eval_only` rows reuse the base
+# row's checkpoint with a different sampler or gripper handling.
+RECIPE_STUDY = {
+    "policy": "dp",
+    "base": dict(prediction="sample", action="ee_rel", obs="all", gripper="raw", balance=True, demos=200, steps=4000),
+    "rows": {
+        "base": {},
+        "epsilon prediction": dict(prediction="epsilon"),
+        "absolute joint targets": dict(action="joint_abs"),
+        "relative joint targets": dict(action="joint_rel"),
+        "absolute end-effector targets": dict(action="ee_abs"),
+        "50 demos per task": dict(demos=50),
+        "500 demos per task": dict(demos=500),
+        "8000 steps": dict(steps=8000),
+        "2000 steps": dict(steps=2000),
+        "wider (FDP width 192)": dict(width=192),
+        "no hand-relative object positions": dict(obs="absolute"),
+        "uniform window sampling": dict(balance=False),
+    },
+    "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm"), "binary gripper": dict(binary_action_dims=(4,))},
+    "episodes": 20,
+}
+
+
+def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=True, command=None):
+    """The recipe study (RECIPE_STUDY): per row, validation MSE on held-out demonstrations,
+    success on validation seeds, train seconds. Resumable like `reproduce arm-multitask`."""
+    from .envs.registry import task_names
+
+    budget = check_budget(budget)
+    study = RECIPE_STUDY
+    tasks = task_names("pretrain")
+    out = Path(out) if out else build_dir("results") / "arm_recipe.json"
+    ckpt_dir = (out.parent.parent / "checkpoints" / "arm_recipe" if out.parent.name == "results"
+                else out.parent / "arm_recipe")
+    episodes = study["episodes"] if budget != "fast" else 2
+    scale = {} if budget != "fast" else dict(demos=3, steps=20)
+    table = _load_table(out, "arm-recipe", budget) or {}
+    old = table.get("rows", {})
+    table.update({"experiment_id": "arm-recipe",
+                  "experiment": "arm-recipe: which representation and training settings make the arm policies learn",
+                  "command": command or f"python -m fdp_lite reproduce arm-recipe --budget {budget} --out {out}",
+                  "budget": budget, "policy": study["policy"], "base": {**study["base"], **scale},
+                  "policy_settings": ARM_POLICY, "tasks": tasks,
+                  "validation": f"{episodes} episodes per task on env seeds {VAL_SEED}.. (never the evaluation "
+                                f"seeds {EVAL_SEED}..); validation MSE on the held-out 10% of demonstrations",
+                  "machine": _machine(), "rows": {}})
+    table["wall_seconds_before"] = table.get("wall_seconds", 0.0)
+    jobs, skipped = {}, []
+    for name, change in study["rows"].items():
+        recipe = {**study["base"], **change, **scale}
+        ckpt = ckpt_dir / f"{_slug(name)}.pt"
+        kind = study["policy"]
+        train_recipe = {k: v for k, v in recipe.items()}
+        if name in old and _checkpoint_matches(ckpt, kind, 0, train_recipe, budget, tasks):
+            table["rows"][name] = old[name]
+            skipped.append(name)
+            continue
+        samplers = {"eval": None, **({k: v for k, v in study["eval_only"].items()} if name == "base" else {})}
+        jobs[name] = (kind, 0, budget, ckpt, train_recipe, tasks, VAL_SEED, episodes, samplers)
+    if progress:
+        print(f"skipping {len(skipped)} rows already done: {', '.join(skipped) or 'none'}; {len(jobs)} to run", flush=True)
+
+    def on_result(name, res):
+        recipe = {**study["base"], **study["rows"][name], **scale}
+        extra = {k: res.pop(k) for k in list(study["eval_only"]) if k in res}
+        res.update(res.pop("eval"))
+        table["rows"][name] = {"change": study["rows"][name], "recipe": recipe, **res}
+        for k, v in extra.items():
+            table["rows"][k] = {"change": study["eval_only"][k], "recipe": recipe, "eval_only_of": name,
+                                **{f: res[f] for f in ("train_seconds", "checkpoint", "params", "width", "final_val_mse")}, **v}
+        table["ranking"] = sorted(table["rows"], key=lambda k: -table["rows"][k]["mean_success"])
+
+    run_jobs(jobs, table, out, str, on_result, jobs_at_once, progress)
+    from .paths import write_json_atomic
+    table.pop("wall_seconds_before", None)
+    table["ranking"] = sorted(table["rows"], key=lambda k: -table["rows"][k]["mean_success"])
+    write_json_atomic(out, table)
+    return table
+
+
+def _slug(name):
+    return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
 
 
 def reproduce_command(args):
-    if args.experiment != "arm-multitask":
-        raise ValueError(f"experiment: got {args.experiment!r}, expected 'arm-multitask'")
     command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
-    table = reproduce_arm_multitask(args.budget, args.seeds, args.out, command=command)
+    if args.experiment == "arm-recipe":
+        out = args.out if args.out != "data/results/arm_multitask.json" else "data/results/arm_recipe.json"
+        table = reproduce_arm_recipe(args.budget, out, args.jobs, command=command)
+        for name in table["ranking"]:
+            r = table["rows"][name]
+            print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
+                  f"train {r['train_seconds']} s")
+        return 0
+    if args.experiment != "arm-multitask":
+        raise ValueError(f"experiment: got {args.experiment!r}, expected 'arm-multitask' or 'arm-recipe'")
+    table = reproduce_arm_multitask(args.budget, args.seeds, args.out, jobs_at_once=args.jobs, command=command)
     for kind, row in table["policies"].items():
-        print(f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "
-              + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in row["tasks"].items()))
+        if row["per_seed"]:
+            print(f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "
+                  + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in row["tasks"].items()))
     return 0

@@ -161,7 +161,7 @@ def test_collect_writes_only_successful_episodes(tmp_path, capsys):
     assert summary["expert_success_rate"] == summary["successes"] / 3
     demos = data.load_demos(out)
     assert demos.n_episodes == summary["successes"] and demos.n_transitions == summary["transitions"]
-    assert set(demos.tasks.tolist()) == {"reach"} and demos.obs_dim == 32 and demos.action_dim == 7
+    assert set(demos.tasks.tolist()) == {"reach"} and demos.obs_dim == 55 and demos.action_dim == 7
     assert demos.metadata["obs_layout"]["arm_qpos"] == [0, 6]
     assert np.isfinite(demos.ee_pos).all()
 
@@ -186,3 +186,48 @@ def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
 
     with pytest.raises(ExerciseError, match="repeating the last frame"):
         ex.check_window_episode(zero_padding)
+
+
+def test_collect_records_the_same_actions_as_end_effector_targets(tmp_path):
+    from fdp_lite.envs import make_env
+
+    demos = data.load_demos(data.collect("reach", 2, seed=0, out=tmp_path / "r.npz", progress=False)["out"])
+    env = make_env("reach")
+    env.reset(seed=0)
+    assert demos.actions("ee").shape == (demos.n_transitions, 5) and demos.actions("joint") is demos.action
+    for row in (0, 10, demos.n_transitions - 1):  # forward kinematics of the joint targets
+        pos, yaw = env.hand_pose(demos.action[row, :6])
+        np.testing.assert_allclose(demos.ee_action[row, :3], pos, atol=1e-5)
+        assert abs(demos.ee_action[row, 3] - yaw) < 1e-5 and demos.ee_action[row, 4] == demos.action[row, 6]
+    ds = data.SequenceDataset(demos, action_space="ee")
+    assert ds.policy_sizes()["action_dim"] == 5 and ds[0]["action"].shape == (16, 5)
+    old = make_demos()  # demonstrations without end-effector actions say so
+    with pytest.raises(ValueError, match="hold no end-effector actions"):
+        old.actions("ee")
+
+
+def test_task_balanced_sampling_draws_each_task_equally():
+    d = make_demos(lengths=(20, 200))
+    d.tasks = np.array(["short", "long"])
+    ds = data.SequenceDataset(d)
+    rows_short = int((ds.episode_of == 0).sum())
+    draw = ds.batch_fn(4000, balance_tasks=True)
+    g = torch.Generator().manual_seed(0)
+    batch = draw(g)
+    short = (batch["obs"][:, -1, 0] < 100).float().mean().item()   # the short episode's obs are < 100
+    assert rows_short / len(ds) < 0.15 and abs(short - 0.5) < 0.05
+    uniform = ds.batch_fn(4000)(g)
+    assert (uniform["obs"][:, -1, 0] < 100).float().mean().item() < 0.2
+
+
+def test_relative_action_normalizer_is_fitted_on_relative_chunks():
+    from fdp_lite.policies import PolicyConfig, make_policy
+
+    ds = data.SequenceDataset(make_demos(Do=3, Da=2))
+    policy = make_policy("dp", PolicyConfig(obs_dim=3, action_dim=2, width=16, depth=1, action_relative_to=(0, -1)))
+    data.fit_normalizer(policy, ds)
+    w = ds.gather(torch.arange(len(ds)))
+    rel = policy.normalizer.normalize(policy.relative(w["obs"], w["action"]), "action")
+    assert rel.min().item() == pytest.approx(-1, abs=1e-5) and rel.max().item() == pytest.approx(1, abs=1e-5)
+    with pytest.raises(ValueError, match="expected a SequenceDataset"):
+        data.fit_normalizer(policy, ds.demos)

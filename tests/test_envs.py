@@ -41,7 +41,7 @@ def test_registry_splits_and_sizes():
     assert sorted(task_names()) == sorted(task_names("pretrain") + task_names("adapt"))
     assert check_task("reach") == "reach"
     covered = sorted((s.start, s.stop) for s in OBS_LAYOUT.values())
-    assert covered[0][0] == 0 and covered[-1][1] == OBS_DIM <= 40
+    assert covered[0][0] == 0 and covered[-1][1] == OBS_DIM <= 64
     assert all(a[1] == b[0] for a, b in zip(covered, covered[1:]))   # contiguous, no overlap
 
 
@@ -124,7 +124,7 @@ def test_multimodal_experts_take_both_modes():
     side = {}
     for s in range(8):
         obs, ok, mode = run_episode("reach", seed=s, expert_seed=s)
-        ee, tgt = obs[:, OBS_LAYOUT["pinch_pos"]], obs[0, OBS_LAYOUT["target_pos"]]
+        ee, tgt = obs[:, OBS_LAYOUT["pinch_pos"]], obs[0, OBS_LAYOUT["marker"]][1:]
         start = ee[0]
         mid_x = 0.5 * (start[0] + tgt[0])
         side.setdefault(mode, []).append(ee[len(ee) // 4, 0] - mid_x)
@@ -152,3 +152,65 @@ def test_render_image():
         pytest.skip(f"no offscreen rendering here: {e}")
     assert img.shape == (84, 84, 3) and img.dtype == np.uint8 and img.std() > 5
     assert env.image_obs().shape == (3, 84, 84)
+
+
+# -- the observation describes the scene, with no task code ------------------------------------------
+def _present(o):
+    return {k for k in ("red", "blue", "pad", "pedestal", "marker") if o[OBS_LAYOUT[k].start] == 1.0}
+
+
+def test_each_task_is_told_by_its_scene():
+    scenes = {"cube-red": {"red", "blue", "pad"}, "cube-blue": {"red", "blue", "pad"}, "place-low": {"red", "pedestal"},
+              "place-high": {"red", "pedestal"}, "reach": {"marker"}, "stack": {"red", "blue"}}
+    for name, want in scenes.items():
+        o = env_of(name).reset(seed=1)
+        assert _present(o) == want, name
+        for k in {"red", "blue", "pad", "pedestal", "marker"} - want:   # an absent object is all zeros
+            assert not o[OBS_LAYOUT[k]].any() and not o[OBS_LAYOUT["rel_" + k]].any(), (name, k)
+        for k in want:                                                  # hand-relative positions agree
+            np.testing.assert_allclose(o[OBS_LAYOUT["rel_" + k]], o[OBS_LAYOUT[k]][1:4] - o[OBS_LAYOUT["pinch_pos"]], atol=1e-6)
+    # the pad's colour is what tells cube-red from cube-blue; the pedestal's height place-low from place-high
+    assert env_of("cube-red").reset(seed=1)[OBS_LAYOUT["pad"]][4:].tolist() == [1, 0, 0]
+    assert env_of("cube-blue").reset(seed=1)[OBS_LAYOUT["pad"]][4:].tolist() == [0, 0, 1]
+    assert env_of("place-high").reset(seed=1)[OBS_LAYOUT["pedestal"]][3] > env_of("place-low").reset(seed=1)[OBS_LAYOUT["pedestal"]][3] + 0.05
+
+
+def test_cube_yaw_features_have_no_90_degree_ambiguity():
+    from fdp_lite.envs.arm import cube_yaw_features
+
+    def quat(yaw):
+        return np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    for yaw in (-0.3, 0.1, 0.7):
+        ref = np.array(cube_yaw_features(quat(yaw)))
+        for turn in (np.pi / 2, np.pi, -np.pi / 2):   # the same cube, seen after a quarter or half turn
+            np.testing.assert_allclose(cube_yaw_features(quat(yaw + turn)), ref, atol=1e-9)
+        assert np.abs(np.array(cube_yaw_features(quat(yaw + 0.2))) - ref).max() > 0.1  # a real turn shows
+
+
+def test_end_effector_actions_track_the_expert():
+    """The expert's joint targets, relabelled as end-effector targets (forward kinematics) and run
+    through the IK controller, still solve the tasks; the IK lands on its target."""
+    for name in ("cube-red", "place-low", "reach"):
+        env, wins = make_env(name, action_space="ee"), 0
+        for s in range(3):
+            env.reset(seed=200 + s)
+            ex = make_expert(name, seed=s)
+            ex.reset(env)
+            done = False
+            while not done:
+                a = ex.act(env)
+                pos, yaw = env.hand_pose(a[:6])
+                _, ok, done, _ = env.step(np.r_[pos, yaw, a[6]])
+            wins += ok
+        assert wins >= 2, f"{name}: {wins}/3 with end-effector actions"
+    env = make_env("reach", action_space="ee")
+    env.reset(seed=0)
+    target = env.ee_pos() + np.array([0.03, -0.02, 0.02])
+    q = env.ik(target, 0.2, iters=20)
+    pos, yaw = env.hand_pose(q)
+    assert np.linalg.norm(pos - target) < 2e-3 and abs(yaw - 0.2) < 0.02
+    assert env.action_dim == 5 and env.hand_path(np.zeros((4, 5))).shape == (4, 3)
+    with pytest.raises(ValueError, match=r"action: got shape \(7,\), expected \(5,\)"):
+        env.step(np.zeros(7))
+    with pytest.raises(ValueError, match="action_space: got 'torque'"):
+        make_env("reach", action_space="torque")

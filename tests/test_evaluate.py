@@ -30,7 +30,7 @@ class TowardTarget(torch.nn.Module):
 
     def __init__(self, To=2, Ta=8):
         super().__init__()
-        self.config = PolicyConfig(obs_dim=32, action_dim=7, n_obs_steps=To, horizon=16, n_action_steps=Ta)
+        self.config = PolicyConfig(obs_dim=55, action_dim=7, n_obs_steps=To, horizon=16, n_action_steps=Ta)
         self.w = torch.nn.Parameter(torch.zeros(1))
         self.calls = []
 
@@ -42,7 +42,7 @@ class TowardTarget(torch.nn.Module):
         self.calls.append(obs.shape[0])
         q = obs[:, -1, OBS_LAYOUT["arm_qpos"]]
         dq = obs[:, -1, OBS_LAYOUT["arm_qpos"]] - obs[:, 0, OBS_LAYOUT["arm_qpos"]]
-        drift = 0.05 * torch.sin(obs[:, -1, OBS_LAYOUT["target_pos"]].sum(-1, keepdim=True) * 10)
+        drift = 0.05 * torch.sin(obs[:, -1, OBS_LAYOUT["marker"]].sum(-1, keepdim=True) * 10)
         steps = torch.arange(1, self.config.n_action_steps + 1)[None, :, None]
         arm = q[:, None] + 0.5 * dq[:, None] + drift[:, None] * steps
         return torch.cat([arm, -torch.ones(obs.shape[0], self.config.n_action_steps, 1)], -1)
@@ -74,7 +74,7 @@ def test_batched_and_sequential_agree_for_a_deterministic_agent(agent):
 
 
 def test_a_real_policy_runs_batched_with_its_history(tmp_path):
-    cfg = PolicyConfig(obs_dim=32, action_dim=7, width=32, depth=1, num_components=2, num_inference_steps=2)
+    cfg = PolicyConfig(obs_dim=55, action_dim=7, width=32, depth=1, num_components=2, num_inference_steps=2)
     torch.manual_seed(0)
     policy = make_policy("fdp", cfg)
     r1 = ev.evaluate(policy, "reach", episodes=3, seed=0, progress=False)
@@ -106,7 +106,7 @@ def test_eval_command_json(capsys):
 def test_checkpoint_of_the_wrong_size_is_a_clear_error(tmp_path, capsys):
     path = save_checkpoint(tmp_path / "small.pt", make_policy("dp", PolicyConfig(obs_dim=10, action_dim=7, width=16,
                                                                                  depth=1)))
-    with pytest.raises(ValueError, match=r"checkpoint: got a policy with obs_dim 10, action_dim 7, expected obs_dim 32"):
+    with pytest.raises(ValueError, match=r"checkpoint: got a policy with obs_dim 10, action_dim 7, expected obs_dim 55"):
         ev.evaluate(ev.load_agent(str(path)), "reach", episodes=1, seed=0, progress=False)
     with pytest.raises(SystemExit) as e:
         main(["eval", "--checkpoint", str(path), "--tasks", "reach", "--episodes", "1"])

@@ -28,7 +28,7 @@ def test_train_writes_checkpoint_and_log(demos_dir, tmp_path):
     assert [v["step"] for v in saved["val_mse"]] == [10, 20]
     policy = load_checkpoint(out, kind="fdp")
     assert policy.num_params() == log["params"] and policy.extra["tasks"] == ["reach"]
-    assert not torch.allclose(policy.normalizer.obs_scale, torch.ones(32))  # fitted to the demonstrations
+    assert not torch.allclose(policy.normalizer.obs_scale, torch.ones(55))  # fitted to the demonstrations
 
 
 def test_held_out_tasks_for_pretraining_warn(demos_dir, tmp_path):
@@ -52,12 +52,76 @@ def test_unknown_task_and_policy(tmp_path):
 
 
 def test_checkpoint_of_another_policy_type(tmp_path):
-    path = save_checkpoint(tmp_path / "sdp.pt", make_policy("sdp", PolicyConfig(obs_dim=32, action_dim=7, width=16)))
+    path = save_checkpoint(tmp_path / "sdp.pt", make_policy("sdp", PolicyConfig(obs_dim=55, action_dim=7, width=16)))
     with pytest.raises(ValueError, match=r"kind: got a 'sdp' checkpoint .* expected 'fdp'"):
         load_checkpoint(path, kind="fdp")
 
 
 def test_checkpoint_with_mismatched_observation_size():
     policy = make_policy("dp", PolicyConfig(obs_dim=30, action_dim=7, width=16))
-    with pytest.raises(ValueError, match=r"got a policy with obs_dim 30, action_dim 7, expected obs_dim 32"):
+    with pytest.raises(ValueError, match=r"got a policy with obs_dim 30, action_dim 7, expected obs_dim 55"):
         evaluate(policy, "reach", 1, progress=False)
+
+
+def test_recipe_configs():
+    from fdp_lite.envs.arm import OBS_LAYOUT
+    from fdp_lite.experiments import recipe_config
+
+    ee = recipe_config({"action": "ee_rel"}, 55)
+    assert ee["action_space"] == "ee" and ee["action_relative_to"] == (9, 10, 11, 12, -1)
+    joint = recipe_config({"action": "joint_rel", "gripper": "binary", "obs": "absolute"}, 55)
+    assert joint["action_relative_to"] == (0, 1, 2, 3, 4, 5, -1) and joint["binary_action_dims"] == (6,)
+    assert max(joint["obs_indices"]) < OBS_LAYOUT["rel_red"].start
+    assert recipe_config({"action": "joint_abs"}, 55)["action_relative_to"] == ()
+    with pytest.raises(ValueError, match="recipe action: got 'torque'"):
+        recipe_config({"action": "torque"}, 55)
+
+
+def test_reproduce_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
+    """A run killed after its first (policy, seed) pair loses nothing: the rerun skips that pair
+    (and says so), keeps its numbers, and runs the rest."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from fdp_lite.experiments import reproduce_arm_multitask
+
+    out = tmp_path / "results" / "table.json"
+    env = {**os.environ, "FDP_BUILD_DIR": str(tmp_path / "build")}
+    code = (f"from fdp_lite.experiments import reproduce_arm_multitask as r; "
+            f"r('fast', 1, {str(out)!r}, policies=('dp', 'fdp'), jobs_at_once=1, progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True)
+    first = None
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None:
+            if out.exists():
+                table = json.loads(out.read_text())
+                rows = [r for p in table["policies"].values() for r in p["per_seed"]]
+                if rows:
+                    first = rows[0]
+                    break
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert first is not None, "the run wrote no (policy, seed) pair before the deadline"
+    table = json.loads(out.read_text())   # the file is whole (written atomically) after the kill
+    assert sum(len(p["per_seed"]) for p in table["policies"].values()) < 2
+
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    done = reproduce_arm_multitask("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
+    printed = capsys.readouterr().out
+    kind = [k for k, p in table["policies"].items() if p["per_seed"]][0]
+    assert f"{kind} seed {first['seed']}" in printed.splitlines()[0] and "skipping" in printed
+    again = [r for r in done["policies"][kind]["per_seed"] if r["seed"] == first["seed"]][0]
+    assert again == first                                  # kept, not retrained
+    assert done["seeds_run"] == [0] and all(len(p["per_seed"]) == 1 for p in done["policies"].values())
+    # a corrupted checkpoint is not trusted: that pair runs again
+    other = "fdp" if kind == "dp" else "dp"
+    ckpt = tmp_path / "checkpoints" / "arm_multitask" / f"{other}_s0.pt"
+    ckpt.write_bytes(ckpt.read_bytes()[:100])
+    reproduce_arm_multitask("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
+    assert f"skipping 1 (policy, seed) pairs already done: {kind} seed 0; 1 to run" in capsys.readouterr().out

@@ -200,3 +200,106 @@ def test_checkpoint_of_another_policy_kind(tmp_path):
     path = save_checkpoint(tmp_path / "p.pt", make_policy("dp", CFG))
     with pytest.raises(ValueError, match=r"kind: got a 'dp' checkpoint .* expected 'fdp'"):
         load_checkpoint(path, kind="fdp")
+
+
+# -- the prediction target: ε or the clean chunk x0 ("sample") --------------------------------------
+SAMPLE_CFG = CFG.replace(prediction="sample")
+
+
+@pytest.mark.parametrize("mode", ["softmax", "raw", "affine"])
+def test_fdp_sample_prediction_composes_in_eps_space(mode):
+    torch.manual_seed(0)
+    policy = make_policy("fdp", SAMPLE_CFG.replace(router_mode=mode))
+    b = batch()
+    cond = policy.features(b["obs"])
+    x = torch.randn(8, 16, 3)
+    w = policy.router(cond)
+    for t in (3, 50, 97):
+        x0_i = policy.component_outputs(x, t, cond)                    # (K, B, H, Da): clean-chunk estimates
+        eps_i = policy.schedule.eps_from_x0(x, x0_i, t)               # each turned into ε at this step
+        composed = torch.einsum("bk,kb...->b...", w, eps_i)
+        assert torch.allclose(policy.eps_fn(cond)(x, t), composed, atol=1e-4, rtol=1e-4)
+        # the loss's x0 is the x0 this composed ε implies, for every weight mode
+        implied = policy.schedule.x0_from_eps(x, composed, t)
+        assert torch.allclose(policy.output_fn(cond)(x, t), implied, atol=1e-3, rtol=1e-3)
+        if mode != "raw":  # weights that sum to 1: composing ε equals composing x0
+            assert torch.allclose(w.sum(-1), torch.ones(8), atol=1e-5)
+            assert torch.allclose(implied, torch.einsum("bk,kb...->b...", w, x0_i), atol=1e-3)
+    if mode == "raw":  # and when they do not, it does not
+        assert not torch.allclose(policy.output_fn(cond)(x, 50), torch.einsum("bk,kb...->b...", w, policy.component_outputs(x, 50, cond)), atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["dp", "fdp", "sdp", "mode"])
+def test_sample_prediction_loss_targets_the_clean_chunk(kind):
+    torch.manual_seed(0)
+    policy = make_policy(kind, SAMPLE_CFG).eval()  # eval: MoDE's experts are not drawn at random
+    b = batch()
+    g = torch.Generator().manual_seed(3)
+    loss = policy.compute_loss(b, generator=g)
+    # by hand, with the same draws: the network's x0 estimate against the normalized clean chunk
+    g = torch.Generator().manual_seed(3)
+    x0 = policy.normalizer.normalize(b["action"], "action")
+    noise = torch.randn(x0.shape, generator=g)
+    t = torch.randint(0, 100, (8,), generator=g)
+    cond = policy.features(b["obs"])
+    pred = policy.output_fn(cond, training=True)(policy.schedule.q_sample(x0, t, noise), t)
+    assert abs(loss.item() - (torch.mean((pred - x0) ** 2) + policy.aux_loss()).item()) < 1e-5
+    chunk = policy.sample(b["obs"], num_steps=4)
+    assert chunk.shape == (8, 16, 3) and torch.isfinite(chunk).all()
+
+
+def test_sample_prediction_learns_a_conditional_chunk_faster_than_epsilon():
+    """On chunks that are a function of the observation, x0 prediction fits far better in the
+    same few steps (the arm-learning issue's finding, in miniature)."""
+    def data(g):
+        obs = torch.rand(64, 2, 5, generator=g) * 2 - 1
+        action = obs[:, -1, :3, None].transpose(1, 2).expand(64, 16, 3) * torch.linspace(0.2, 1, 16)[None, :, None]
+        return {"obs": obs, "action": action}
+    errs = {}
+    for pred in ("epsilon", "sample"):
+        torch.manual_seed(0)
+        policy = make_policy("dp", CFG.replace(prediction=pred, width=64))
+        res = fit(policy, data, 300, lr=3e-3, seed=0, progress=False)
+        test = data(torch.Generator().manual_seed(99))
+        errs[pred] = torch.mean((res.ema.sample(test["obs"], generator=torch.Generator().manual_seed(0)) - test["action"]) ** 2).item()
+    assert errs["sample"] < 0.5 * errs["epsilon"], errs
+
+
+def test_relative_actions_and_binary_dims():
+    torch.manual_seed(0)
+    cfg = CFG.replace(action_relative_to=(0, 1, -1), binary_action_dims=(2,), obs_indices=(0, 2, 4))
+    policy = make_policy("dp", cfg)
+    obs = torch.randn(4, 2, 5)
+    action = torch.randn(4, 16, 3)
+    rel = policy.relative(obs, action)
+    assert torch.allclose(rel[..., 0], action[..., 0] - obs[:, -1, None, 0])
+    assert torch.allclose(rel[..., 1], action[..., 1] - obs[:, -1, None, 1]) and torch.equal(rel[..., 2], action[..., 2])
+    assert policy.cond_dim == 2 * 3
+    # sample() returns absolute actions: a zero-output denoiser plus a centred normalizer gives the reference
+    out = policy.sample(obs, num_steps=2)
+    assert set(out[..., 2].unique().tolist()) <= {-1.0, 1.0}
+    # a config that names dims which do not exist is refused
+    with pytest.raises(ValueError, match="action_relative_to"):
+        CFG.replace(action_relative_to=(0, 9, -1))
+    with pytest.raises(ValueError, match="prediction: got 'v'"):
+        CFG.replace(prediction="v")
+    with pytest.raises(ValueError, match="obs_indices"):
+        CFG.replace(obs_indices=(0, 0))
+
+
+def test_prediction_round_trips_through_a_checkpoint(tmp_path):
+    policy = make_policy("fdp", SAMPLE_CFG.replace(action_relative_to=(0, -1, -1)))
+    back = load_checkpoint(save_checkpoint(tmp_path / "p.pt", policy))
+    assert back.config == policy.config and back.config.prediction == "sample"
+    obs = torch.randn(2, 2, 5)
+    a = policy.sample(obs, generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(a, back.sample(obs, generator=torch.Generator().manual_seed(0)), atol=1e-6)
+
+
+def test_truncated_checkpoint_is_a_clear_error(tmp_path):
+    path = save_checkpoint(tmp_path / "p.pt", make_policy("dp", CFG))
+    blob = path.read_bytes()
+    path.write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(ValueError, match=r"checkpoint .*p\.pt: got a file torch cannot read .* truncated or corrupted"):
+        load_checkpoint(path)
+    assert not list(tmp_path.glob(".*.tmp"))  # the atomic write left no temporary file

@@ -6,21 +6,34 @@ One scene family, one observation and action layout for every task (see `registr
   up to two 4 cm bricks (red, blue; free bodies), and the task's target: a flat coloured pad on
   the table (cube-*), a box pedestal 5 or 15 cm high (place-*), a point in the air (reach) or the
   top of the blue brick (stack).  Initial brick / target positions are drawn from the seed.
-* Action (7,): absolute joint-position targets for the 6 arm joints (radians) + 1 gripper
-  command in [-1, 1] (+1 closes, -1 opens).  Inside `step` a P-controller, run at every physics
-  substep, turns the targets into commands for dm_control's Jaco joint-velocity actuators
-  (clipped to the actuator limits); the gripper command scales the finger velocity actuators.
-* Observation (OBS_DIM = 32, float32), layout in `OBS_LAYOUT`:
-    arm_qpos 0:6    arm joint angles (rad)
-    hand_qpos 6:9   finger joint angles (rad)
-    pinch_pos 9:12  pinch-site (tool centre) position (m, world frame)
-    red_pos 12:15, red_quat 15:19    red brick pose (absent: pos (0, 0, -0.1), quat 0)
-    blue_pos 19:22, blue_quat 22:26  blue brick pose (absent: same)
-    target_pos 26:29  where the task wants things: pad / pedestal top surface centre, reach
-                      point, or the blue brick's top face (stack)
-    target_rgb 29:32  the target's colour feature: red pad (1,0,0), blue pad (0,0,1), pedestal
-                      (1,1,0), reach point (0,1,0), stack (1,0,1)
-  Tasks are identified from the observation: bricks present, target colour and target height.
+* Action, in one of two spaces (`action_space`, fixed when the env is built):
+    "joint" (7,)  absolute joint-position targets for the 6 arm joints (radians) + 1 gripper
+                  command in [-1, 1] (+1 closes, -1 opens) -- the paper's action space.
+    "ee"    (5,)  an end-effector target: pinch-site position (3, m, world frame), hand yaw about
+                  the world z axis (rad; the hand points down), gripper command.  At every control
+                  step a damped-least-squares IK controller turns it into joint targets, starting
+                  from the current joints (`IK_ITERS` iterations on a scratch copy of the state).
+  Inside `step` a P-controller, run at every physics substep, turns the joint targets into
+  commands for dm_control's Jaco joint-velocity actuators (clipped to the actuator limits); the
+  gripper command scales the finger velocity actuators.
+* Observation (OBS_DIM = 55, float32), layout in `OBS_LAYOUT`.  Every dimension describes
+  something a camera sees (no task code): the arm, then one slot per kind of object -- red brick,
+  blue brick, pad, pedestal, reach marker -- each with a presence flag (1 present, 0 absent;
+  an absent object's other entries are 0):
+    arm_qpos 0:6      arm joint angles (rad)
+    hand_qpos 6:9     finger joint angles (rad)
+    pinch_pos 9:12    pinch-site (tool centre) position (m, world frame)
+    hand_yaw 12:13    the hand's yaw about world z (rad; 0 at the home pose)
+    red 13:19         present, position (3), yaw as (sin 4θ, cos 4θ): a cube looks the same
+                      every 90 degrees, so this has no sign or 90-degree ambiguity
+    blue 19:25        the same for the blue brick
+    pad 25:32         present, position (3, on the table), colour (r, g, b)
+    pedestal 32:36    present, top-surface centre (3): its height tells a low from a high one
+    marker 36:40      present, position (3) of the reach marker (a small green sphere)
+    rel_* 40:55       red, blue, pad, pedestal, marker position minus the pinch position
+                      (0 when absent): the same facts, in the hand's frame of reference
+  Which task an episode is, is told by its scene: which objects are there (stack: two bricks and
+  nothing else), the pad's colour and the pedestal's height.
 * Success is a task predicate checked at every control step (brick resting on its target and
   released, or the pinch site within 2.5 cm of the reach point); an episode ends on success or
   after `max_steps` control steps.
@@ -40,7 +53,11 @@ from .registry import check_task  # noqa: E402
 CONTROL_DT = 0.04          # seconds per control step
 PHYSICS_DT = 0.004         # physics timestep (10 substeps per control step)
 MAX_STEPS = 250            # control steps per episode (10 s)
-ACTION_DIM = 7
+ACTION_DIM = 7             # the "joint" action space; see ACTION_SPACES
+ACTION_SPACES = {"joint": 7, "ee": 5}
+IK_ITERS = 3               # damped-least-squares iterations per control step ("ee" actions)
+IK_DAMPING = 0.05
+IK_ROT_WEIGHT = 0.3        # metres per radian of orientation error, in the IK's error vector
 ARM_OFFSET = (0.0, 0.4, 0.0)
 BRICK_HALF = 0.02          # bricks are 4 cm cubes
 PAD_RADIUS = 0.05
@@ -54,20 +71,46 @@ OBS_LAYOUT = {
     "arm_qpos": slice(0, 6),
     "hand_qpos": slice(6, 9),
     "pinch_pos": slice(9, 12),
-    "red_pos": slice(12, 15),
-    "red_quat": slice(15, 19),
-    "blue_pos": slice(19, 22),
-    "blue_quat": slice(22, 26),
-    "target_pos": slice(26, 29),
-    "target_rgb": slice(29, 32),
+    "hand_yaw": slice(12, 13),
+    "red": slice(13, 19),
+    "blue": slice(19, 25),
+    "pad": slice(25, 32),
+    "pedestal": slice(32, 36),
+    "marker": slice(36, 40),
+    "rel_red": slice(40, 43),
+    "rel_blue": slice(43, 46),
+    "rel_pad": slice(46, 49),
+    "rel_pedestal": slice(49, 52),
+    "rel_marker": slice(52, 55),
 }
-OBS_DIM = 32
+OBS_DIM = 55
+OBJECT_SLOTS = ("red", "blue", "pad", "pedestal", "marker")
 
+PAD_RGB = {"cube-red": (1, 0, 0), "cube-blue": (0, 0, 1)}
 TARGET_RGB = {"cube-red": (1, 0, 0), "cube-blue": (0, 0, 1), "place-low": (1, 1, 0),
-              "place-high": (1, 1, 0), "reach": (0, 1, 0), "stack": (1, 0, 1)}
+              "place-high": (1, 1, 0), "reach": (0, 1, 0)}  # colours drawn in the scene
 BRICKS = {"cube-red": ("red", "blue"), "cube-blue": ("red", "blue"), "place-low": ("red",),
           "place-high": ("red",), "reach": (), "stack": ("red", "blue")}
 COLOURS = {"red": (0.85, 0.1, 0.1, 1), "blue": (0.1, 0.2, 0.85, 1)}
+
+
+def down_rotation(yaw):
+    """The rotation matrix of a hand pointing down, turned by `yaw` about world z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+
+
+def yaw_of(xmat):
+    """The yaw about world z of a (3, 3) or flat (9,) rotation: the angle of its x axis."""
+    r = np.asarray(xmat).reshape(3, 3)
+    return float(np.arctan2(r[1, 0], r[0, 0]))
+
+
+def cube_yaw_features(quat):
+    """(sin 4θ, cos 4θ) of a cube's yaw θ: the same for every face of it that points forward."""
+    w, x, y, z = quat
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.sin(4 * yaw), np.cos(4 * yaw)
 
 # the arm's home configuration: pinch site at (0, 0.15, 0.25), pointing down (found by IK once)
 HOME_QPOS = None
@@ -90,8 +133,9 @@ def _build_model(name):
         body.add("geom", name=f"brick_{colour}_geom", type="box", size=[BRICK_HALF] * 3,
                  rgba=COLOURS[colour], mass=0.05, friction=(1.5, 0.01, 0.001),
                  condim=4)
-    rgba = tuple(TARGET_RGB[name]) + (0.6,)
+    rgba = tuple(TARGET_RGB.get(name, (1, 1, 1))) + (0.6,)
     if name.startswith("cube-"):
+        rgba = tuple(PAD_RGB[name]) + (0.6,)
         body = wb.add("body", name="target", mocap=True, pos=(0, 0, 0))
         body.add("geom", type="cylinder", size=(PAD_RADIUS, 0.001), pos=(0, 0, 0.001),
                  rgba=rgba, contype=0, conaffinity=0)
@@ -112,14 +156,17 @@ class ArmEnv:
     """One arm task.  See the module docstring for the scene, observation and action."""
 
     obs_dim = OBS_DIM
-    action_dim = ACTION_DIM
     control_dt = CONTROL_DT
     max_steps = MAX_STEPS
     OBS_LAYOUT = OBS_LAYOUT
 
-    def __init__(self, name, seed=None, image=False):
+    def __init__(self, name, seed=None, image=False, action_space="joint"):
         self.name = check_task(name)
         self.image = bool(image)
+        if action_space not in ACTION_SPACES:
+            raise ValueError(f"action_space: got {action_space!r}, expected one of {sorted(ACTION_SPACES)}")
+        self.action_space = action_space
+        self.action_dim = ACTION_SPACES[action_space]
         self._arena, self._arm, self._hand = _build_model(name)
         self.physics = mjcf.Physics.from_mjcf_model(self._arena.mjcf_model)
         self._m, self._d = self.physics.model.ptr, self.physics.data.ptr
@@ -141,6 +188,8 @@ class ArmEnv:
             bid = self._m.body("target").id
             self._target_mocap = self._m.body_mocapid[bid]
         self._n_sub = int(round(CONTROL_DT / PHYSICS_DT))
+        self._scratch = mujoco.MjData(self._m)  # forward kinematics / IK without touching the state
+        self._jacp, self._jacr = np.zeros((3, self._m.nv)), np.zeros((3, self._m.nv))
         self._rng = np.random.default_rng(seed)
         self._q_target = np.zeros(6)
         self._grip = -1.0
@@ -175,6 +224,47 @@ class ArmEnv:
 
     def arm_qpos(self):
         return self._d.qpos[self._arm_q].copy()
+
+    def hand_yaw(self):
+        """The hand's yaw about world z (rad)."""
+        return yaw_of(self._d.site_xmat[self._pinch])
+
+    def hand_pose(self, arm_q):
+        """Forward kinematics: (pinch position (3,), hand yaw) for arm joint angles `arm_q` (6,)."""
+        d = self._scratch
+        d.qpos[:] = self._d.qpos
+        d.qpos[self._arm_q] = arm_q
+        mujoco.mj_kinematics(self._m, d)
+        return d.site_xpos[self._pinch].copy(), yaw_of(d.site_xmat[self._pinch])
+
+    def hand_path(self, actions):
+        """The pinch-site positions (T, 3) that a sequence of actions (T, action_dim) asks for:
+        forward kinematics of joint targets, or the end-effector targets themselves."""
+        a = np.asarray(actions, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != self.action_dim:
+            raise ValueError(f"actions: got shape {a.shape}, expected (T, {self.action_dim}) for the "
+                             f"{self.action_space!r} action space")
+        if self.action_space == "ee":
+            return a[:, :3].copy()
+        return np.stack([self.hand_pose(q)[0] for q in a[:, :6]])
+
+    def ik(self, pos, yaw, iters=IK_ITERS):
+        """Joint targets (6,) that put the pinch site at `pos` with the hand pointing down at
+        `yaw`: damped least squares from the current joints, on a scratch copy of the state."""
+        m, d = self._m, self._scratch
+        d.qpos[:] = self._d.qpos
+        rt = down_rotation(yaw)
+        lam2 = IK_DAMPING ** 2 * np.eye(6)
+        for _ in range(iters):
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            r = d.site_xmat[self._pinch].reshape(3, 3)
+            err = np.r_[pos - d.site_xpos[self._pinch],
+                        IK_ROT_WEIGHT * 0.5 * sum(np.cross(r[:, i], rt[:, i]) for i in range(3))]
+            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._pinch)
+            jac = np.vstack([self._jacp[:, self._arm_v], IK_ROT_WEIGHT * self._jacr[:, self._arm_v]])
+            d.qpos[self._arm_q] += jac.T @ np.linalg.solve(jac @ jac.T + lam2, err)
+        return d.qpos[self._arm_q].copy()
 
     def hand_qpos(self):
         return self._d.qpos[self._hand_q].copy()
@@ -222,27 +312,39 @@ class ArmEnv:
     def _obs(self):
         d = self._d
         o = np.zeros(OBS_DIM)
-        o[0:6] = d.qpos[self._arm_q]
-        o[6:9] = d.qpos[self._hand_q]
-        o[9:12] = d.site_xpos[self._pinch]
-        for c, ps, qs in (("red", 12, 15), ("blue", 19, 22)):
-            a = self._brick_q.get(c)
-            if a is None:
-                o[ps:ps + 3] = ABSENT_POS
-            else:
-                o[ps:ps + 3] = d.qpos[a:a + 3]
-                o[qs:qs + 4] = d.qpos[a + 3:a + 7]
+        L = OBS_LAYOUT
+        pinch = d.site_xpos[self._pinch]
+        o[L["arm_qpos"]] = d.qpos[self._arm_q]
+        o[L["hand_qpos"]] = d.qpos[self._hand_q]
+        o[L["pinch_pos"]] = pinch
+        o[L["hand_yaw"]] = yaw_of(d.site_xmat[self._pinch])
         if self.name == "stack":
             self.target_pos = self._brick_pos("blue") + (0, 0, BRICK_HALF)
-        o[26:29] = self.target_pos
-        o[29:32] = TARGET_RGB[self.name]
+        positions = {}
+        for c in ("red", "blue"):
+            a = self._brick_q.get(c)
+            if a is not None:
+                positions[c] = d.qpos[a:a + 3]
+                o[L[c]] = (1.0, *positions[c], *cube_yaw_features(d.qpos[a + 3:a + 7]))
+        if self.name.startswith("cube-"):
+            positions["pad"] = self.target_pos
+            o[L["pad"]] = (1.0, *self.target_pos, *PAD_RGB[self.name])
+        elif self.name.startswith("place-"):
+            positions["pedestal"] = self.target_pos
+            o[L["pedestal"]] = (1.0, *self.target_pos)
+        elif self.name == "reach":
+            positions["marker"] = self.target_pos
+            o[L["marker"]] = (1.0, *self.target_pos)
+        for k, p in positions.items():
+            o[L["rel_" + k]] = p - pinch
         return o.astype(np.float32)
 
     def _check_action(self, action):
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (ACTION_DIM,):
-            raise ValueError(f"action: got shape {a.shape}, expected ({ACTION_DIM},) "
-                             "(6 arm joint-position targets + 1 gripper command)")
+        if a.shape != (self.action_dim,):
+            what = ("6 arm joint-position targets + 1 gripper command" if self.action_space == "joint"
+                    else "pinch-site position (3) + hand yaw + 1 gripper command")
+            raise ValueError(f"action: got shape {a.shape}, expected ({self.action_dim},) ({what})")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action: got non-finite values {a.tolist()}, expected finite numbers")
         return a
@@ -251,8 +353,8 @@ class ArmEnv:
         """Track the action for one control step; returns (obs, success, done, info)."""
         a = self._check_action(action)
         m, d = self._m, self._d
-        self._q_target = a[:6]
-        self._grip = float(np.clip(a[6], -1.0, 1.0))
+        self._q_target = a[:6] if self.action_space == "joint" else self.ik(a[:3], a[3])
+        self._grip = float(np.clip(a[-1], -1.0, 1.0))
         d.ctrl[self._hand_act] = self._grip * FINGER_SPEED
         qa, act, vmax, tgt = self._arm_q, self._arm_act, self._vmax, self._q_target
         for _ in range(self._n_sub):
@@ -297,6 +399,7 @@ class ArmEnv:
         return np.ascontiguousarray(self.render(84, 84).transpose(2, 0, 1))
 
 
-def make_env(name, seed=None, image=False):
-    """Build the arm task `name` (see registry.TASKS); `seed` seeds its episode stream."""
-    return ArmEnv(name, seed=seed, image=image)
+def make_env(name, seed=None, image=False, action_space="joint"):
+    """Build the arm task `name` (see registry.TASKS); `seed` seeds its episode stream;
+    `action_space` "joint" or "ee" (see the module docstring)."""
+    return ArmEnv(name, seed=seed, image=image, action_space=action_space)

@@ -1,7 +1,15 @@
-"""What every policy shares: shapes, checks, normalization, the ε loss, sampling, action chunks.
+"""What every policy shares: shapes, checks, normalization, the loss, sampling, action chunks.
 
-A policy implements `eps_fn(cond, **options)`, returning the function ε(x_t, t) it denoises
-with for a batch of observation features `cond`; everything else is here.
+A policy implements `output_fn(cond, **options)`, returning the function (x_t, t) -> its
+denoiser's output for a batch of observation features `cond`, in the space `config.prediction`
+names: ε ("epsilon") or the clean chunk x0 ("sample"). Samplers always take ε: `eps_fn` turns an
+x0 prediction into the ε it implies at that step. Everything else is here.
+
+Actions (config): `action_relative_to` makes chosen action dims relative to an observation dim
+at the chunk's current step (e.g. joint targets minus the current joints); the policy learns and
+samples the relative chunk, and `sample` adds the reference back, so callers always see absolute
+actions. `binary_action_dims` are snapped to -1 / +1 when sampled. `obs_indices` picks the
+observation dims the denoisers see.
 
 Image observations (optional, off by default): with `config.image_shape = (3, 84, 84)` the policy
 owns `image_encoder` (a small CNN) and takes an image history (B, To, 3, 84, 84), uint8 or float
@@ -33,7 +41,7 @@ class Policy(nn.Module):
     @property
     def cond_dim(self):
         c = self.config
-        return c.n_obs_steps * (c.obs_dim + (c.image_features if c.image_shape else 0))
+        return c.n_obs_steps * (len(c.obs_indices or range(c.obs_dim)) + (c.image_features if c.image_shape else 0))
 
     @property
     def device(self):
@@ -85,7 +93,10 @@ class Policy(nn.Module):
         """Observation features the denoisers are conditioned on: normalized, flattened (B, To·Do);
         with an image encoder, the encoded image history (B, To, C, H, W) is appended:
         (B, To·(Do + image_features))."""
-        state = self.normalizer.normalize(obs, "obs").flatten(1)
+        state = self.normalizer.normalize(obs, "obs")
+        if self.config.obs_indices:
+            state = state[..., list(self.config.obs_indices)]
+        state = state.flatten(1)
         if not self.config.image_shape and image is None:
             return state
         image = self.check_image(image, image_name, batch=obs.shape[0])
@@ -106,8 +117,31 @@ class Policy(nn.Module):
         y = net(x.flatten(-2), t, cond)
         return y.unflatten(-1, (self.config.horizon, self.config.action_dim))
 
-    def eps_fn(self, cond, **options):
+    def output_fn(self, cond, training=False, **options):
+        """(x_t, t) -> the denoiser's output (ε or x0, as config.prediction says) for features `cond`."""
         raise NotImplementedError
+
+    def eps_fn(self, cond, **options):
+        """(x_t, t) -> ε, the noise estimate the samplers take (from an x0 prediction if need be)."""
+        f = self.output_fn(cond, **options)
+        if self.config.prediction == "epsilon":
+            return f
+        return lambda x, t: self.schedule.eps_from_x0(x, f(x, t), t)
+
+    def action_reference(self, obs):
+        """(B, 1, Da): what relative action dims are relative to (the obs at the chunk's current
+        step, To-1), 0 for absolute dims; None when every dim is absolute."""
+        idx = self.config.action_relative_to
+        if not idx:
+            return None
+        idx_t = torch.as_tensor([max(i, 0) for i in idx], device=obs.device)
+        keep = torch.as_tensor([i >= 0 for i in idx], device=obs.device, dtype=obs.dtype)
+        return (obs[:, -1, idx_t] * keep).unsqueeze(1)
+
+    def relative(self, obs, action):
+        """Absolute action chunks (B, H, Da) -> the chunks the denoiser learns (relative dims made relative)."""
+        ref = self.action_reference(obs)
+        return action if ref is None else action - ref
 
     def aux_loss(self):
         """Extra loss terms from the last forward pass (e.g. MoE load balancing)."""
@@ -116,7 +150,8 @@ class Policy(nn.Module):
     # -- the interface ------------------------------------------------------------------
     def compute_loss(self, batch, generator=None):
         """Algorithm 1's loss: ||ε − ε_θ(√ᾱ a + √(1−ᾱ) ε, o, t)||² on a batch {"obs", "action"}
-        (and "image" (B, To, C, H, W) for a policy with an image encoder)."""
+        (and "image" (B, To, C, H, W) for a policy with an image encoder); with "sample"
+        prediction the target is the clean chunk: ||a − x0_θ(...)||²."""
         for key in ("obs", "action"):
             if key not in batch:
                 raise ValueError(f"batch: got keys {sorted(batch)}, expected 'obs' and 'action'")
@@ -124,12 +159,12 @@ class Policy(nn.Module):
         action = self.check_action(batch["action"], "batch['action']")
         if obs.shape[0] != action.shape[0]:
             raise ValueError(f"batch: got {obs.shape[0]} observations and {action.shape[0]} actions, expected equal")
-        x0 = self.normalizer.normalize(action, "action")
+        x0 = self.normalizer.normalize(self.relative(obs, action), "action")
         noise = torch.randn(x0.shape, generator=generator, device=x0.device)
         t = torch.randint(0, self.schedule.num_train_steps, (x0.shape[0],), generator=generator, device=x0.device)
         cond = self.features(obs, batch.get("image"), "batch['image']")
-        eps = self.eps_fn(cond, training=True)(self.schedule.q_sample(x0, t, noise), t)
-        return F.mse_loss(eps, noise) + self.aux_loss()
+        out = self.output_fn(cond, training=True)(self.schedule.q_sample(x0, t, noise), t)
+        return F.mse_loss(out, noise if self.config.prediction == "epsilon" else x0) + self.aux_loss()
 
     @torch.no_grad()
     def sample(self, obs, sampler=None, num_steps=None, eta=0.0, generator=None, *, image=None, **options):
@@ -142,7 +177,13 @@ class Policy(nn.Module):
         x_T = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)
         eps_fn = self.eps_fn(self.features(obs, image), **options)
         x0 = self.schedule.sample(eps_fn, x_T, sampler, num_steps, eta, generator)
-        return self.normalizer.unnormalize(x0, "action")
+        action = self.normalizer.unnormalize(x0, "action")
+        ref = self.action_reference(obs)
+        action = action if ref is None else action + ref
+        if c.binary_action_dims:
+            dims = list(c.binary_action_dims)
+            action[..., dims] = torch.where(action[..., dims] >= 0, 1.0, -1.0)
+        return action
 
     def predict_action(self, obs_history, image=None, **options):
         """The executed slice chunk[To−1 : To−1+Ta] of a sampled chunk: (B, Ta, Da).

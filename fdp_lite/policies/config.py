@@ -3,6 +3,8 @@ from dataclasses import asdict, dataclass, fields
 
 NETS = ("mlp", "unet")
 ROUTER_MODES = ("softmax", "raw", "affine")
+PREDICTIONS = ("epsilon", "sample")
+ACTION_SPACES = ("joint", "ee")
 
 
 @dataclass
@@ -19,7 +21,13 @@ class PolicyConfig:
     unet_dims: tuple = (64, 128, 256)
     kernel: int = 5
     step_dim: int = 64
+    # actions and observations
+    action_space: str = "joint"  # how an arm env reads the actions: "joint" targets or "ee" targets (2D tasks: ignored)
+    action_relative_to: tuple = ()  # per action dim, the obs dim it is relative to (-1: absolute); () = all absolute
+    binary_action_dims: tuple = ()  # action dims snapped to -1 / +1 when sampled (e.g. the gripper command)
+    obs_indices: tuple = ()  # obs dims the denoisers see; () = all of them
     # diffusion
+    prediction: str = "epsilon"  # what the denoiser predicts: "epsilon" (the noise) or "sample" (the clean chunk x0)
     num_train_steps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
@@ -41,6 +49,8 @@ class PolicyConfig:
 
     def __post_init__(self):
         self.unet_dims = tuple(self.unet_dims)
+        for name in ("action_relative_to", "binary_action_dims", "obs_indices"):  # checkpoints store lists
+            setattr(self, name, tuple(getattr(self, name)))
         if isinstance(self.image_shape, (list, tuple)):  # a checkpoint's config stores it as a list
             self.image_shape = tuple(self.image_shape)
         for name in ("action_dim", "n_obs_steps", "horizon", "n_action_steps", "width", "depth",
@@ -54,6 +64,21 @@ class PolicyConfig:
             raise ValueError(f"router_mode: got {self.router_mode!r}, expected one of {ROUTER_MODES}")
         if self.net not in NETS:
             raise ValueError(f"net: got {self.net!r}, expected one of {NETS}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction: got {self.prediction!r}, expected one of {PREDICTIONS}")
+        if self.action_space not in ACTION_SPACES:
+            raise ValueError(f"action_space: got {self.action_space!r}, expected one of {ACTION_SPACES}")
+        if self.action_relative_to and (len(self.action_relative_to) != self.action_dim or not all(
+                isinstance(i, int) and -1 <= i < self.obs_dim for i in self.action_relative_to)):
+            raise ValueError(f"action_relative_to: got {self.action_relative_to!r}, expected () or {self.action_dim} "
+                             f"obs indices in [0, {self.obs_dim}) (-1 for an absolute dim)")
+        if not all(isinstance(i, int) and 0 <= i < self.action_dim for i in self.binary_action_dims):
+            raise ValueError(f"binary_action_dims: got {self.binary_action_dims!r}, expected action dims in "
+                             f"[0, {self.action_dim})")
+        if not all(isinstance(i, int) and 0 <= i < self.obs_dim for i in self.obs_indices) or \
+                len(set(self.obs_indices)) != len(self.obs_indices):
+            raise ValueError(f"obs_indices: got {self.obs_indices!r}, expected () or distinct obs dims in "
+                             f"[0, {self.obs_dim})")
         if self.sampler not in ("ddpm", "ddim"):
             raise ValueError(f"sampler: got {self.sampler!r}, expected 'ddpm' or 'ddim'")
         if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:

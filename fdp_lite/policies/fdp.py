@@ -2,6 +2,10 @@
 
 ε(x, o, t) = Σ_i w_i(o) ε_i(x, o, t) — the score of Π p_i(a|o)^{w_i(o)}. The K components are
 one K-member network, evaluated in a single batched call.
+
+Composition is always in ε space: with "sample" prediction each component's clean-chunk estimate
+x0_i is first turned into the ε_i it implies at that step, then Σ_i w_i ε_i is taken. That is exact
+for every weight mode; when the weights sum to 1 it equals composing the x0_i (Σ_i w_i x0_i).
 """
 import torch
 import torch.nn.functional as F
@@ -62,21 +66,50 @@ class FactorizedDiffusionPolicy(Policy):
         """Router weights (B, K) for raw observations (B, To, Do) (and images, if the policy uses them)."""
         return self.router(self.features(self.check_obs(obs), image), mask)
 
-    def component_eps(self, x, t, cond):
-        """ε of every component: (K, B, H, Da), in one batched call."""
+    def component_outputs(self, x, t, cond):
+        """Every component's output (ε or x0, as config.prediction says): (K, B, H, Da), one batched call."""
         return self.run_denoiser(self.components, x, t, cond)
 
+    def component_eps(self, x, t, cond):
+        """ε of every component: (K, B, H, Da), in one batched call (from x0_i for "sample" prediction)."""
+        out = self.component_outputs(x, t, cond)
+        return out if self.config.prediction == "epsilon" else self.schedule.eps_from_x0(x, out, t)
+
+    def _weights(self, cond, mask, component, weights):
+        if component is not None:
+            if not 0 <= component < self.num_components:
+                raise ValueError(f"component: got {component}, expected an index in [0, {self.num_components})")
+            return None
+        w = self.router(cond.detach(), mask) if weights is None else torch.as_tensor(weights, device=cond.device)
+        if w.shape != (cond.shape[0], self.num_components):
+            raise ValueError(f"weights: got shape {tuple(w.shape)}, expected (B={cond.shape[0]}, K={self.num_components})")
+        return w
+
     def eps_fn(self, cond, mask=None, component=None, weights=None, training=False):
-        """The composed ε; weights are computed once per chunk (the router sees detached features).
+        """The composed ε = Σ_i w_i ε_i; weights are computed once per chunk (the router sees
+        detached features).
 
         component=i: that component alone (weight 1); mask: a subset of components;
         weights: explicit (B, K) weights instead of the router's.
         """
-        if component is not None:
-            if not 0 <= component < self.num_components:
-                raise ValueError(f"component: got {component}, expected an index in [0, {self.num_components})")
+        w = self._weights(cond, mask, component, weights)
+        if w is None:
             return lambda x, t: self.component_eps(x, t, cond)[component]
-        w = self.router(cond.detach(), mask) if weights is None else torch.as_tensor(weights, device=cond.device)
-        if w.shape != (cond.shape[0], self.num_components):
-            raise ValueError(f"weights: got shape {tuple(w.shape)}, expected (B={cond.shape[0]}, K={self.num_components})")
         return lambda x, t: torch.einsum("bk,kb...->b...", w, self.component_eps(x, t, cond))
+
+    def output_fn(self, cond, mask=None, component=None, weights=None, training=False):
+        """The composed prediction in the config's space: Σ_i w_i ε_i, or the x0 that this ε
+        implies, Σ_i w_i x0_i + (1 − Σ_i w_i) x_t / √ᾱ_t (the second term vanishes when the
+        weights sum to 1). The training loss uses it."""
+        w = self._weights(cond, mask, component, weights)
+        if w is None:
+            return lambda x, t: self.component_outputs(x, t, cond)[component]
+
+        def composed(x, t):
+            y = torch.einsum("bk,kb...->b...", w, self.component_outputs(x, t, cond))
+            # softmax weights sum to 1: skip the (1 − Σ w) term, which would only add rounding error
+            if self.config.prediction == "sample" and not (weights is None and self.router.mode == "softmax"):
+                rest = (1 - w.sum(-1)).view(-1, *([1] * (x.dim() - 1)))
+                y = y + rest * x / self.schedule._ab(t, x).sqrt()
+            return y
+        return composed

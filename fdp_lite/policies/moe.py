@@ -17,7 +17,7 @@ class MoEPolicy(Policy):
         self.denoiser = MoEResMLP(c.horizon * c.action_dim, self.cond_dim, c.width, c.depth, c.step_dim,
                                   c.num_experts, c.top_k, self.route_on, sample_in_training=mode, renormalize=mode)
 
-    def eps_fn(self, cond, **options):
+    def output_fn(self, cond, training=False, **options):
         return lambda x, t: self.run_denoiser(self.denoiser, x, t, cond)
 
     def aux_loss(self):

@@ -10,7 +10,8 @@ every visible geom of the MuJoCo model (boxes, spheres, capsules, cylinders, pla
 meshes), plays the rollout as a meshcat animation (play/pause and a time slider in the page's
 controls), and overlays end-effector paths as coloured polylines, one colour per source.
 
-`python -m fdp_lite render --task NAME --seed S --out build/NAME.html` writes one expert episode.
+`python -m fdp_lite render --task NAME --seed S --out build/NAME.html` writes one expert episode;
+with `--checkpoint PATH --components`, each FDP component's plan and rollout (viz/components.py).
 """
 import copy
 import os
@@ -174,9 +175,21 @@ def set_camera(vis, position=CAMERA_POSITION):
 
 
 def render_command(args):
-    """`python -m fdp_lite render --task NAME --seed S --out build/NAME.html`."""
+    """`python -m fdp_lite render --task NAME --seed S --out build/NAME.html` (one expert episode);
+    with `--checkpoint PATH --components`, each FDP component's chunk and rollout (viz.components)."""
     from ..envs.registry import check_task
 
+    checkpoint, components = getattr(args, "checkpoint", None), getattr(args, "components", False)
+    if components and checkpoint is None:
+        raise ValueError("--components: got no --checkpoint, expected --checkpoint PATH (an FDP checkpoint) "
+                         "with --components")
+    if checkpoint is not None and not components:
+        raise ValueError(f"--checkpoint: got {checkpoint!r} without --components, expected --components with it "
+                         "(render without --checkpoint replays the scripted expert)")
+    if components:
+        from .components import components_command
+
+        return components_command(args)
     check_task(args.task)
     seed = _seed(args.seed, "--seed")
     out = check_out(args.out, "--out")
