@@ -21,7 +21,7 @@ from .nets import take_member
 from .policies import FactorizedDiffusionPolicy, PolicyConfig, make_policy
 
 # an arm-task-sized policy: joints + object poses, 7-dim actions, the paper's windows
-BENCH_CONFIG = dict(obs_dim=32, action_dim=7, n_obs_steps=2, horizon=16, n_action_steps=8, width=256, depth=3,
+BENCH_CONFIG = dict(obs_dim=55, action_dim=7, n_obs_steps=2, horizon=16, n_action_steps=8, width=256, depth=3,
                     num_components=4, sampler="ddim", num_inference_steps=10)
 
 

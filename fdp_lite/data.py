@@ -252,29 +252,35 @@ def as_demos(demos):
 
 
 # -- collecting -------------------------------------------------------------------------------
-def record_episode(env, expert, seed):
-    """Run the expert for one episode from env.reset(seed); the episode's arrays and outcome."""
+def record_episode(env, expert, seed, settle_steps=0):
+    """Run the expert for one episode from env.reset(seed); the episode's arrays and outcome.
+    With `settle_steps`, a successful episode goes on for that many more expert steps past the
+    success (the env's episode has ended; the demonstration has not), so a policy also sees the
+    goal reached and held, not only approached."""
     obs = env.reset(seed=seed)
     expert.reset(env)
     o, a, ee, ea = [], [], [], []
-    done, success = False, False
-    while not done:
+    done, success, extra = False, False, 0
+    while not done or (success and extra < settle_steps):
+        extra += int(done)
         action = np.asarray(expert.act(env), np.float32)
         o.append(np.asarray(obs, np.float32))
         a.append(action)
         ee.append(np.asarray(env.ee_pos(), np.float32))
         pos, yaw = env.hand_pose(action[:6])  # the same target as an end-effector pose
         ea.append(np.r_[pos, yaw, action[6]].astype(np.float32))
-        obs, success, done, _ = env.step(action)
+        obs, ok, done_now, _ = env.step(action)
+        if not done:
+            success, done = ok, done_now
     return {"obs": np.stack(o), "action": np.stack(a), "ee_pos": np.stack(ee), "ee_action": np.stack(ea),
             "success": bool(success),
             "mode": int(getattr(expert, "mode", 0)), "seed": int(seed), "length": len(o)}
 
 
-def collect(task, episodes, seed=0, out=None, progress=True):
+def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0):
     """Record `episodes` expert episodes of `task` (env seeds seed .. seed+episodes-1), keep the
     successful ones, write them to `out` (.npz) if given. Returns a summary dict (the Demos under
-    the key "demos", not part of the printed summary)."""
+    the key "demos", not part of the printed summary). `settle_steps`: see `record_episode`."""
     from tqdm.auto import tqdm
 
     from .envs import arm, experts, registry
@@ -291,7 +297,7 @@ def collect(task, episodes, seed=0, out=None, progress=True):
     kept, lengths_all = [], []
     bar = tqdm(range(seed, seed + episodes), desc=f"collect {task}", disable=not progress, mininterval=1.0)
     for s in bar:
-        ep = record_episode(env, experts.make_expert(task, seed=s), s)
+        ep = record_episode(env, experts.make_expert(task, seed=s), s, settle_steps)
         lengths_all.append(ep["length"])
         if ep["success"]:
             kept.append(ep)
@@ -307,8 +313,8 @@ def collect(task, episodes, seed=0, out=None, progress=True):
     if kept:
         layout = {k: [v.start, v.stop] for k, v in getattr(arm, "OBS_LAYOUT", {}).items()}
         meta = {"obs_layout": layout, "control_dt": float(getattr(env, "control_dt", 0.0)),
-                "max_steps": int(getattr(env, "max_steps", 0)), "collected": {k: summary[k] for k in (
-                    "task", "episodes_tried", "successes", "seed", "seconds")}}
+                "max_steps": int(getattr(env, "max_steps", 0)), "settle_steps": int(settle_steps),
+                "collected": {k: summary[k] for k in ("task", "episodes_tried", "successes", "seed", "seconds")}}
         demos = Demos(obs=np.concatenate([e["obs"] for e in kept]), action=np.concatenate([e["action"] for e in kept]),
                       ee_pos=np.concatenate([e["ee_pos"] for e in kept]),
                       ee_action=np.concatenate([e["ee_action"] for e in kept]),

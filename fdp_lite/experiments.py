@@ -38,7 +38,10 @@ ARM_POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim
 #   obs         "all" or "absolute" (without the object-minus-hand positions rel_*)
 #   gripper     "raw" (the sampled command) or "binary" (snapped to -1 / +1)
 #   balance     draw each task's windows in equal share (else windows uniformly)
-ARM_RECIPE = dict(prediction="sample", action="ee_rel", obs="all", gripper="raw", balance=True)
+#   settle      expert steps recorded past each demonstration's success (the goal reached and held)
+ARM_RECIPE = dict(prediction="sample", action="ee_rel", obs="all", gripper="raw", balance=True, settle=0)
+BUDGET_KEYS = ("demos", "steps", "batch")  # recipe keys that override the budget row
+RECIPE_BEFORE_KEYS = dict(settle=0)  # what checkpoints trained before a recipe knob existed used
 LR = 1e-3
 EVAL_SEED = 100_000  # evaluation episodes use env seeds from here on (demos use 0 .. demos-1)
 VAL_SEED = 50_000    # validation-seed episodes (the recipe study) use env seeds from here on
@@ -81,9 +84,15 @@ def _tasks(tasks):
     return names, [t for t in names if TASKS[t].split != "pretrain"]
 
 
-def demo_paths(tasks, episodes, demos_dir=None, progress=True):
+def demo_file(task, episodes, settle=0):
+    """The cached demonstration file of `task` under build/demos/."""
+    return build_dir("demos") / f"{task}_{episodes}{f'_settle{settle}' if settle else ''}_v{DEMOS_VERSION}.npz"
+
+
+def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0):
     """One demonstration file per task. With `demos_dir` the files must be there
-    (`<dir>/<task>.npz`); otherwise they are collected into build/demos/ when absent."""
+    (`<dir>/<task>.npz`); otherwise they are collected into build/demos/ when absent
+    (`settle` expert steps past each success, see data.record_episode)."""
     from .data import collect
 
     paths = []
@@ -96,9 +105,9 @@ def demo_paths(tasks, episodes, demos_dir=None, progress=True):
                                         f"(found {found or 'nothing'}); collect them with "
                                         f"`python -m fdp_lite collect --task {task} --episodes N --out {path}`")
         else:
-            path = build_dir("demos") / f"{task}_{episodes}_v{DEMOS_VERSION}.npz"
+            path = demo_file(task, episodes, settle)
             if not path.exists():
-                collect(task, episodes, seed=0, out=path, progress=progress)
+                collect(task, episodes, seed=0, out=path, progress=progress, settle_steps=settle)
         paths.append(path)
     return paths
 
@@ -140,8 +149,8 @@ def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progre
     """Train one policy on the demonstrations of `tasks`; writes the checkpoint (EMA weights) and
     a training log `<out>.log.json`. Returns the log.
 
-    `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps`
-    (and `width`, FDP's component width) -- the recipe study's rows."""
+    `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps` /
+    `batch` (and `width`, FDP's component width) -- the recipe study's rows."""
     from .checkpoint import save_checkpoint
     from .data import SequenceDataset, concat, fit_normalizer, load_demos
     from .policies import POLICIES, make_policy
@@ -149,7 +158,7 @@ def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progre
 
     b = {**ARM_BUDGET[check_budget(budget)]}
     recipe = dict(recipe or {})
-    for k in ("demos", "steps"):
+    for k in BUDGET_KEYS:
         b[k] = recipe.pop(k, b[k])
     width = recipe.pop("width", None)
     if kind not in POLICIES:
@@ -160,7 +169,7 @@ def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progre
                       f"leaks the adaptation tasks into pretraining", stacklevel=2)
     full_recipe = {**ARM_RECIPE, **recipe}
     out = Path(out) if out else build_dir("checkpoints") / f"arm_{kind}_s{seed}.pt"
-    demos = concat([load_demos(p) for p in demo_paths(names, b["demos"], demos_dir, progress)])
+    demos = concat([load_demos(p) for p in demo_paths(names, b["demos"], demos_dir, progress, full_recipe["settle"])])
     train_demos, val_demos = split_episodes(demos)
     space = recipe_config(full_recipe, demos.obs_dim)["action_space"]
     data = SequenceDataset(train_demos, action_space=space)
@@ -189,7 +198,7 @@ def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progre
     log["train_seconds"] = round(result.seconds, 1)
     log["loss"] = [round(x, 5) for x in result.losses]
     save_checkpoint(out, result.ema, extra={k: log[k] for k in ("tasks", "budget", "seed", "train_seconds", "steps",
-                                                                 "recipe", "demos_per_task")})
+                                                                 "batch", "recipe", "demos_per_task")})
     log["checkpoint"] = str(out)
     write_json_atomic(Path(str(out) + ".log.json"), log, indent=None)
     result.ema.train_log = log
@@ -255,18 +264,20 @@ def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
         policy = load_checkpoint(path, kind=kind)
     except ValueError:
         return False
-    b = {**ARM_BUDGET[budget], **{k: v for k, v in recipe.items() if k in ("demos", "steps")}}
-    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items() if k not in ("demos", "steps", "width")}}
+    b = {**ARM_BUDGET[budget], **{k: v for k, v in recipe.items() if k in BUDGET_KEYS}}
+    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items() if k not in BUDGET_KEYS + ("width",)}}
     e = policy.extra
+    stored = {**RECIPE_BEFORE_KEYS, **e.get("recipe", {})}  # checkpoints from before a knob existed had its default
     return (e.get("seed") == seed and e.get("steps") == b["steps"] and e.get("demos_per_task") == b["demos"]
-            and e.get("recipe") == want_recipe and e.get("tasks") == list(tasks) and e.get("budget") == budget
+            and e.get("batch", ARM_BUDGET[budget]["batch"]) == b["batch"]
+            and stored == want_recipe and e.get("tasks") == list(tasks) and e.get("budget") == budget
             and (recipe.get("width") is None or kind != "fdp" or policy.config.width == recipe["width"]))
 
 
 def _collect_job(args):
-    task, episodes = args
+    task, episodes, settle = args
     torch.set_num_threads(1)
-    demo_paths([task], episodes, progress=False)
+    demo_paths([task], episodes, progress=False, settle=settle)
     return task, episodes
 
 
@@ -283,8 +294,9 @@ def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=Tru
         return
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=min(jobs_at_once, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
-        needed = sorted({(task, {**ARM_BUDGET[a[2]], **a[4]}["demos"]) for a in jobs.values() for task in a[5]})
-        missing = [n for n in needed if not (build_dir("demos") / f"{n[0]}_{n[1]}_v{DEMOS_VERSION}.npz").exists()]
+        needed = sorted({(task, {**ARM_BUDGET[a[2]], **a[4]}["demos"], {**ARM_RECIPE, **a[4]}["settle"])
+                         for a in jobs.values() for task in a[5]})
+        missing = [n for n in needed if not demo_file(*n).exists()]
         for task, episodes in pool.map(_collect_job, missing):
             if progress:
                 print(f"[{time.strftime('%H:%M:%S')}] collected {episodes} demonstrations of {task}", flush=True)
@@ -342,8 +354,10 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
     table["wall_seconds_before"] = table.get("wall_seconds", 0.0)
     jobs, skipped = {}, []
     for kind in policies:
-        row = table["policies"].setdefault(kind, {"per_seed": []})
-        for seed in range(seeds):
+        table["policies"].setdefault(kind, {"per_seed": []})
+    for seed in range(seeds):  # seed-major: every policy's seed 0 first, then seed 1, ...
+        for kind in policies:
+            row = table["policies"][kind]
             ckpt = ckpt_dir / f"{kind}_s{seed}.pt"
             prev = [r for r in old.get(kind, {}).get("per_seed", []) if r["seed"] == seed]
             if prev and _checkpoint_matches(ckpt, kind, seed, {}, budget, tasks):
@@ -416,6 +430,12 @@ RECIPE_STUDY = {
         "wider (FDP width 192)": dict(width=192),
         "no hand-relative object positions": dict(obs="absolute"),
         "uniform window sampling": dict(balance=False),
+        "8 expert steps past success": dict(settle=8),
+        # combinations with the best single change (relative joint targets), to confirm it holds there
+        "relative joint targets, 8000 steps": dict(action="joint_rel", steps=8000),
+        "relative joint targets, 8 steps past success": dict(action="joint_rel", settle=8),
+        "relative joint targets, 8000 steps of batch 128": dict(action="joint_rel", steps=8000, batch=128),
+        "relative joint targets, 16000 steps of batch 128": dict(action="joint_rel", steps=16000, batch=128),
     },
     "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm"), "binary gripper": dict(binary_action_dims=(4,))},
     "episodes": 20,
@@ -431,8 +451,7 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
     study = RECIPE_STUDY
     tasks = task_names("pretrain")
     out = Path(out) if out else build_dir("results") / "arm_recipe.json"
-    ckpt_dir = (out.parent.parent / "checkpoints" / "arm_recipe" if out.parent.name == "results"
-                else out.parent / "arm_recipe")
+    ckpt_dir = build_dir("checkpoints", "arm_recipe")  # the study's models stay local: only its table is committed
     episodes = study["episodes"] if budget != "fast" else 2
     scale = {} if budget != "fast" else dict(demos=3, steps=20)
     table = _load_table(out, "arm-recipe", budget) or {}

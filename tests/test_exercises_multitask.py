@@ -28,7 +28,14 @@ def hand_written(policy, obs, num_steps, generator):  # the loop a learner would
         eps_i = policy.component_eps(x, t, cond)
         eps = sum(w[:, k].view(B, 1, 1) * eps_i[k] for k in range(policy.num_components))
         x = policy.schedule.ddim_step(eps, t, x, ts[i + 1] if i + 1 < len(ts) else -1)
-    return policy.normalizer.unnormalize(x, "action")
+    return policy.absolute(obs, policy.normalizer.unnormalize(x, "action"))
+
+
+def test_forgetting_relative_actions_gets_its_hint():
+    def no_absolute(policy, obs, num_steps, generator):  # unnormalized, but still relative to the current pose
+        return ex._variant(policy, obs, num_steps, generator, absolute=False)
+    with pytest.raises(ExerciseError, match="relative to the current pose"):
+        ex.check_sample_ddim(no_absolute)
 
 
 def test_accepts_the_reference_and_a_hand_written_loop():

@@ -225,6 +225,10 @@ class ArmEnv:
     def arm_qpos(self):
         return self._d.qpos[self._arm_q].copy()
 
+    def observation(self):
+        """The current observation (OBS_DIM,), as reset() and step() return it."""
+        return self._obs()
+
     def hand_yaw(self):
         """The hand's yaw about world z (rad)."""
         return yaw_of(self._d.site_xmat[self._pinch])

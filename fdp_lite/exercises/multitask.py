@@ -7,7 +7,8 @@ The learner draws x_T from `generator` exactly as `Policy.sample` does
 (`torch.randn((B, H, Da), generator=generator)`), computes the router weights ONCE from the
 observation features, then for every DDIM timestep composes ε = Σ_i w_i ε_i from
 `policy.component_eps` and takes `policy.schedule.ddim_step` (eta = 0), and finally maps the clean
-sample back to data units with the policy's normalizer. The check compares the result with
+sample back to data units with the policy's normalizer and to absolute actions with
+`policy.absolute(obs, chunk)` (it adds back what relative action dims are relative to). The check compares the result with
 `policy.sample(obs, sampler="ddim", num_steps=..., generator=...)` for generators seeded alike, to
 1e-5, on small random FDP policies (softmax, raw and affine routers; normalizers that are not the
 identity) and, when given, on `policy` (e.g. the notebook's trained checkpoint).
@@ -34,13 +35,13 @@ def reference_sample_ddim(policy, obs, num_steps, generator):
         prev_t = steps[i + 1] if i + 1 < len(steps) else -1
         eps = torch.einsum("bk,kb...->b...", w, policy.component_eps(x, t, cond))   # Σ_i w_i ε_i
         x = policy.schedule.ddim_step(eps, t, x, prev_t)
-    return policy.normalizer.unnormalize(x, "action")
+    return policy.absolute(obs, policy.normalizer.unnormalize(x, "action"))
 
 
 # ------------------------------------------------------------------ wrong answers the hints recognise
 @torch.no_grad()
 def _variant(policy, obs, num_steps, generator, compose="weighted", steps=None, prev_last=-1, unnormalize=True,
-             step="ddim", clip_first=False):
+             step="ddim", clip_first=False, absolute=True):
     c = policy.config
     x = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator)
     cond = policy.features(obs)
@@ -55,7 +56,8 @@ def _variant(policy, obs, num_steps, generator, compose="weighted", steps=None, 
             x = policy.schedule.ddim_step(eps, t, x, prev_t)
         else:
             x = policy.schedule.ddpm_step(eps, t, x, prev_t=prev_t, noise=torch.zeros_like(x))
-    return policy.normalizer.unnormalize(x, "action") if unnormalize else x
+    x = policy.normalizer.unnormalize(x, "action") if unnormalize else x
+    return policy.absolute(obs, x) if absolute and unnormalize else x
 
 
 def _hint(policy, obs, num_steps, seed, got):
@@ -63,6 +65,8 @@ def _hint(policy, obs, num_steps, seed, got):
     guesses = [
         (dict(unnormalize=False), "your chunk is still in the policy's normalized [-1, 1] units: map it back with "
                                   "policy.normalizer.unnormalize(x, 'action')"),
+        (dict(absolute=False), "your chunk is relative to the current pose (config.action_relative_to): "
+                               "turn it into absolute actions with policy.absolute(obs, chunk)"),
         (dict(compose="sum"), "that is the plain sum Σ ε_i: weight each component's ε by the router's w_i"),
         (dict(compose="mean"), "that is the average of the ε_i: weight each component's ε by the router's w_i "
                                "(policy.router(cond), computed once from the observation features)"),
@@ -88,13 +92,16 @@ def _hint(policy, obs, num_steps, seed, got):
 
 # ------------------------------------------------------------------ the check
 def _random_policies(seed):
-    """Small FDPs (K = 1..4, three router modes), with seeded weights and non-identity normalizers."""
+    """Small FDPs (K = 1..4, three router modes, ε and x0 prediction, absolute and relative
+    actions), with seeded weights and non-identity normalizers."""
     g = torch.Generator().manual_seed(seed)
     out = []
-    for k, do, da, to, h, ta, mode in [(4, 5, 3, 2, 8, 4, "softmax"), (2, 3, 2, 1, 4, 2, "raw"),
-                                       (3, 4, 1, 2, 6, 3, "affine"), (1, 2, 2, 1, 4, 4, "softmax")]:
+    for k, do, da, to, h, ta, mode, extra in [
+            (4, 5, 3, 2, 8, 4, "softmax", {}), (2, 3, 2, 1, 4, 2, "raw", {}), (3, 4, 1, 2, 6, 3, "affine", {}),
+            (1, 2, 2, 1, 4, 4, "softmax", {}),
+            (2, 4, 3, 2, 8, 4, "softmax", dict(prediction="sample", action_relative_to=(0, 2, -1)))]:
         cfg = PolicyConfig(obs_dim=do, action_dim=da, n_obs_steps=to, horizon=h, n_action_steps=ta, width=16,
-                           depth=1, step_dim=8, router_hidden=8, num_components=k, router_mode=mode)
+                           depth=1, step_dim=8, router_hidden=8, num_components=k, router_mode=mode, **extra)
         with torch.random.fork_rng(devices=[]):  # seeded initial weights, the caller's RNG left alone
             torch.manual_seed(seed + 17 * k + do)
             policy = FactorizedDiffusionPolicy(cfg).eval()

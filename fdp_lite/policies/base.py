@@ -143,6 +143,16 @@ class Policy(nn.Module):
         ref = self.action_reference(obs)
         return action if ref is None else action - ref
 
+    def absolute(self, obs, action):
+        """The inverse of `relative`, then binary dims snapped to -1 / +1: what `sample` returns."""
+        ref = self.action_reference(obs)
+        action = action if ref is None else action + ref
+        dims = list(self.config.binary_action_dims)
+        if dims:
+            action = action.clone()
+            action[..., dims] = torch.where(action[..., dims] >= 0, 1.0, -1.0)
+        return action
+
     def aux_loss(self):
         """Extra loss terms from the last forward pass (e.g. MoE load balancing)."""
         return 0.0
@@ -177,13 +187,7 @@ class Policy(nn.Module):
         x_T = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)
         eps_fn = self.eps_fn(self.features(obs, image), **options)
         x0 = self.schedule.sample(eps_fn, x_T, sampler, num_steps, eta, generator)
-        action = self.normalizer.unnormalize(x0, "action")
-        ref = self.action_reference(obs)
-        action = action if ref is None else action + ref
-        if c.binary_action_dims:
-            dims = list(c.binary_action_dims)
-            action[..., dims] = torch.where(action[..., dims] >= 0, 1.0, -1.0)
-        return action
+        return self.absolute(obs, self.normalizer.unnormalize(x0, "action"))
 
     def predict_action(self, obs_history, image=None, **options):
         """The executed slice chunk[To−1 : To−1+Ta] of a sampled chunk: (B, Ta, Da).

@@ -47,7 +47,7 @@ def component_chunks(policy, env, seed=0):
     _check_env(policy, env)
     seed = _seed(seed)
     c = policy.config
-    obs = torch.as_tensor(np.stack([np.asarray(env._obs(), np.float32)] * c.n_obs_steps)[None],
+    obs = torch.as_tensor(np.stack([np.asarray(env.observation(), np.float32)] * c.n_obs_steps)[None],
                           device=policy.device)
     extra = {}  # the image history only for image policies
     if tuple(getattr(c, "image_shape", ()) or ()):

@@ -21,6 +21,8 @@ import threading
 import time
 import warnings
 
+from pathlib import Path
+
 import numpy as np
 
 with warnings.catch_warnings():  # meshcat 0.3.2 imports zmq's deprecated ioloop module
@@ -204,6 +206,24 @@ def show(vis, height=400):
     if in_jupyter() and inline_enabled():
         return vis.render_static(height=height)
     print(f"meshcat scene: {vis.url()}")
+    return None
+
+
+def show_file(path, height=420):
+    """In a notebook, an offline meshcat page (a file written by export_html / replay_html) inline,
+    as an iframe whose `srcdoc` holds the whole page, so it shows wherever the notebook is opened
+    and in the saved notebook; elsewhere, or with FDP_INLINE_PLOTS=0, print the file's path."""
+    import html
+
+    from IPython.display import HTML
+
+    from .plots import in_jupyter, inline_enabled
+
+    path = Path(path)
+    if in_jupyter() and inline_enabled():
+        page = html.escape(path.read_text(encoding="utf-8"), quote=True)
+        return HTML(f'<iframe srcdoc="{page}" style="width: 100%; height: {int(height)}px; border: 0"></iframe>')
+    print(f"meshcat page: {path}")
     return None
 
 
