@@ -58,8 +58,8 @@ def main(argv=None):
     p.add_argument("experiment", choices=("arm-multitask", "arm-recipe"))
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--out", default="data/results/arm_multitask.json",
-                   help="the results JSON (arm-recipe: default data/results/arm_recipe.json)")
+    p.add_argument("--out", default=None, help="the results JSON (default data/results/arm_multitask.json, "
+                                                 "or data/results/arm_recipe.json for arm-recipe)")
     p.add_argument("--jobs", type=int, default=2, help="(policy, seed) jobs run at once, one CPU thread each")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (small networks: 1 is fastest and steady)")
     args = parser.parse_args(argv)

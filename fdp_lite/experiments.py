@@ -22,12 +22,23 @@ from .paths import build_dir, write_json_atomic
 # Step counts per budget. Validation MSE is measured `val_points` times over a run.
 ARM_BUDGET = {
     "fast": dict(demos=3, steps=20, batch=32, eval_episodes=3, val_points=2),
-    "course": dict(demos=200, steps=8000, batch=256, eval_episodes=40, val_points=16),
+    "course": dict(demos=200, steps=12000, batch=128, eval_episodes=40, val_points=16),
     "full": dict(demos=500, steps=50000, batch=256, eval_episodes=100, val_points=25),
 }
-# Why these course settings (chosen on validation seeds by `reproduce arm-recipe`, see
-# data/results/arm_recipe.json): ARM_RECIPE_REASON, filled in from that study.
-ARM_RECIPE_REASON = "see data/results/arm_recipe.json"
+# Why these course settings: chosen on validation seeds (env seeds 50000..) and held-out
+# demonstrations by `reproduce arm-recipe` (data/results/arm_recipe.json; DP, one seed, 20 episodes
+# per task). From the base row (x0 prediction, relative end-effector targets, 200 demos, 4000 steps
+# of batch 256: 68%), undoing x0 prediction cost the most (epsilon: 22%), then absolute actions
+# (absolute joint targets 42%, absolute end-effector targets 44%) and uniform window sampling (60%,
+# reach 30%); 500 demos did not help at that step count (68%), 50 hurt (58%); training longer helped
+# the most (2000 / 4000 / 8000 steps: 44 / 68 / 86%), relative *joint* targets beat relative
+# end-effector ones (79% vs 68% at 4000 steps; 90% at 8000) and simulate ~2x faster (no IK); 8 expert
+# steps past each success helped (83% vs 68%). At equal compute, 16000 steps of batch 128 beat 8000
+# of batch 256 (98% vs 90%), but exceeds the 6-minute budget per policy; 12000 steps of batch 128
+# fits it: 95%, and 98% with the 8 steps past success -- the recipe below.
+ARM_RECIPE_REASON = ("validation-seed success 97.5% (DP, reproduce arm-recipe row 'relative joint targets, 12000 "
+                     "steps of batch 128, 8 steps past success'); x0 prediction, relative actions, task-balanced "
+                     "windows and more steps mattered most; see the comment above ARM_BUDGET")
 # The arm policy: FDP with K=4 FiLM-MLP components; the others are width-matched to its size.
 ARM_POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim", num_inference_steps=10)
 # How actions, observations and the diffusion target are represented (the recipe study's knobs):
@@ -39,7 +50,7 @@ ARM_POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim
 #   gripper     "raw" (the sampled command) or "binary" (snapped to -1 / +1)
 #   balance     draw each task's windows in equal share (else windows uniformly)
 #   settle      expert steps recorded past each demonstration's success (the goal reached and held)
-ARM_RECIPE = dict(prediction="sample", action="ee_rel", obs="all", gripper="raw", balance=True, settle=0)
+ARM_RECIPE = dict(prediction="sample", action="joint_rel", obs="all", gripper="raw", balance=True, settle=8)
 BUDGET_KEYS = ("demos", "steps", "batch")  # recipe keys that override the budget row
 RECIPE_BEFORE_KEYS = dict(settle=0)  # what checkpoints trained before a recipe knob existed used
 LR = 1e-3
@@ -224,7 +235,7 @@ def _job(args):
 
     log = train(tasks, kind, budget, seed, ckpt, progress=False, recipe=recipe)
     policy = load_checkpoint(ckpt, kind=kind)
-    res = {"seed": seed, "train_seconds": log["train_seconds"], "checkpoint": str(ckpt), "params": log["params"],
+    res = {"seed": seed, "train_seconds": log["train_seconds"], "checkpoint": _rel(ckpt), "params": log["params"],
            "width": log["config"]["width"], "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None}
     for name, options in samplers.items():
         res[name] = evaluate_tasks(policy, tasks, episodes, eval_seed, options)
@@ -269,7 +280,7 @@ def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
     e = policy.extra
     stored = {**RECIPE_BEFORE_KEYS, **e.get("recipe", {})}  # checkpoints from before a knob existed had its default
     return (e.get("seed") == seed and e.get("steps") == b["steps"] and e.get("demos_per_task") == b["demos"]
-            and e.get("batch", ARM_BUDGET[budget]["batch"]) == b["batch"]
+            and _trained_batch(path, e) == b["batch"]
             and stored == want_recipe and e.get("tasks") == list(tasks) and e.get("budget") == budget
             and (recipe.get("width") is None or kind != "fdp" or policy.config.width == recipe["width"]))
 
@@ -279,6 +290,16 @@ def _collect_job(args):
     torch.set_num_threads(1)
     demo_paths([task], episodes, progress=False, settle=settle)
     return task, episodes
+
+
+def _trained_batch(path, extra):
+    """The batch size a checkpoint was trained with (older checkpoints: from its training log)."""
+    if "batch" in extra:
+        return extra["batch"]
+    try:
+        return json.loads(Path(str(path) + ".log.json").read_text())["batch"]
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=True):
@@ -416,7 +437,8 @@ def _summarize(row, tasks, wilson_interval):
 # row's checkpoint with a different sampler or gripper handling.
 RECIPE_STUDY = {
     "policy": "dp",
-    "base": dict(prediction="sample", action="ee_rel", obs="all", gripper="raw", balance=True, demos=200, steps=4000),
+    "base": dict(prediction="sample", action="ee_rel", obs="all", gripper="raw", balance=True, settle=0,
+                 demos=200, steps=4000, batch=256),
     "rows": {
         "base": {},
         "epsilon prediction": dict(prediction="epsilon"),
@@ -436,6 +458,9 @@ RECIPE_STUDY = {
         "relative joint targets, 8 steps past success": dict(action="joint_rel", settle=8),
         "relative joint targets, 8000 steps of batch 128": dict(action="joint_rel", steps=8000, batch=128),
         "relative joint targets, 16000 steps of batch 128": dict(action="joint_rel", steps=16000, batch=128),
+        "relative joint targets, 12000 steps of batch 128": dict(action="joint_rel", steps=12000, batch=128),
+        "relative joint targets, 12000 steps of batch 128, 8 steps past success": dict(
+            action="joint_rel", steps=12000, batch=128, settle=8),
     },
     "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm"), "binary gripper": dict(binary_action_dims=(4,))},
     "episodes": 20,
@@ -498,15 +523,24 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
     return table
 
 
+def _rel(path):
+    """A path as the repository sees it (relative when inside it), for the results files."""
+    from .paths import REPO
+
+    path = Path(path).resolve()
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
 def _slug(name):
     return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
 
 
 def reproduce_command(args):
     command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
+    if args.jobs < 1:
+        raise ValueError(f"--jobs: got {args.jobs}, expected >= 1")
     if args.experiment == "arm-recipe":
-        out = args.out if args.out != "data/results/arm_multitask.json" else "data/results/arm_recipe.json"
-        table = reproduce_arm_recipe(args.budget, out, args.jobs, command=command)
+        table = reproduce_arm_recipe(args.budget, args.out or "data/results/arm_recipe.json", args.jobs, command=command)
         for name in table["ranking"]:
             r = table["rows"][name]
             print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
@@ -514,7 +548,8 @@ def reproduce_command(args):
         return 0
     if args.experiment != "arm-multitask":
         raise ValueError(f"experiment: got {args.experiment!r}, expected 'arm-multitask' or 'arm-recipe'")
-    table = reproduce_arm_multitask(args.budget, args.seeds, args.out, jobs_at_once=args.jobs, command=command)
+    table = reproduce_arm_multitask(args.budget, args.seeds, args.out or "data/results/arm_multitask.json",
+                                    jobs_at_once=args.jobs, command=command)
     for kind, row in table["policies"].items():
         if row["per_seed"]:
             print(f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "

@@ -123,3 +123,13 @@ def test_bad_eval_arguments_are_usage_errors(tmp_path, capsys):
         assert message in capsys.readouterr().err
     with pytest.raises(ValueError, match="agent: got 'random'"):
         ev.evaluate("random", "reach", episodes=1, seed=0, progress=False)
+
+
+def test_truncated_checkpoint_is_a_usage_error_naming_the_file(tmp_path, capsys):
+    path = save_checkpoint(tmp_path / "cut.pt", make_policy("dp", PolicyConfig(obs_dim=55, action_dim=7, width=16, depth=1)))
+    path.write_bytes(path.read_bytes()[:300])
+    with pytest.raises(SystemExit) as e:
+        main(["eval", "--checkpoint", str(path), "--tasks", "reach", "--episodes", "1"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"checkpoint {path}" in err and "truncated or corrupted" in err
+    assert "Traceback" not in err

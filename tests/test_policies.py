@@ -303,3 +303,15 @@ def test_truncated_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match=r"checkpoint .*p\.pt: got a file torch cannot read .* truncated or corrupted"):
         load_checkpoint(path)
     assert not list(tmp_path.glob(".*.tmp"))  # the atomic write left no temporary file
+
+
+def test_mish_equals_torch_mish():
+    import torch.nn.functional as F
+
+    from fdp_lite.nets.layers import mish
+
+    x = (torch.randn(4, 64, 32) * 8).requires_grad_(True)
+    assert torch.allclose(mish(x), F.mish(x), atol=1e-5)
+    g_ours, = torch.autograd.grad(mish(x).sum(), x)
+    g_torch, = torch.autograd.grad(F.mish(x).sum(), x)
+    assert torch.allclose(g_ours, g_torch, atol=1e-4)

@@ -3,7 +3,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .layers import BatchedLinear, StepEncoder, as_steps
+from .layers import BatchedLinear, StepEncoder, as_steps, mish
 
 
 class FiLMResMLP(nn.Module):
@@ -34,7 +34,7 @@ class FiLMResMLP(nn.Module):
         films = self.film(c).chunk(2 * len(self.fc1), dim=-1)
         for i, (fc1, fc2) in enumerate(zip(self.fc1, self.fc2)):
             scale, shift = films[2 * i], films[2 * i + 1]
-            z = fc1(F.mish(F.layer_norm(h, h.shape[-1:])))
-            h = h + fc2(F.mish(z * (1 + scale) + shift))
-        y = self.out(F.mish(F.layer_norm(h, h.shape[-1:])))
+            z = fc1(mish(F.layer_norm(h, h.shape[-1:])))
+            h = h + fc2(mish(z * (1 + scale) + shift))
+        y = self.out(mish(F.layer_norm(h, h.shape[-1:])))
         return y[0] if self.squeeze else y

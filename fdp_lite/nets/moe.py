@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .layers import BatchedLinear, SinusoidalPosEmb, StepEncoder, as_steps
+from .layers import BatchedLinear, SinusoidalPosEmb, StepEncoder, as_steps, mish
 
 ROUTES = ("obs", "noise")
 
@@ -76,8 +76,8 @@ class MoEResMLP(nn.Module):
             gates, bal = self.route(gate(gate_in))
             balance, _ = balance + bal, self.last_gates.append(gates.detach())
             scale, shift = film(c)[0].chunk(2, dim=-1)
-            z = fc1(F.mish(F.layer_norm(h, h.shape[-1:])))  # (E, B, width): every expert
-            z = fc2(F.mish(z * (1 + scale) + shift))
+            z = fc1(mish(F.layer_norm(h, h.shape[-1:])))  # (E, B, width): every expert
+            z = fc2(mish(z * (1 + scale) + shift))
             h = h + torch.einsum("be,ebw->bw", gates, z)
         self.balance_loss = balance / len(self.gates)
-        return self.out(F.mish(F.layer_norm(h, h.shape[-1:])))[0]
+        return self.out(mish(F.layer_norm(h, h.shape[-1:])))[0]

@@ -6,10 +6,9 @@ transposed-conv up-sampling with skip connections. With `members=K` the K networ
 grouped network (groups=K): channel layout is member-contiguous.
 """
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from .layers import BatchedLinear, StepEncoder, as_steps
+from .layers import BatchedLinear, StepEncoder, as_steps, mish
 
 
 class ConvBlock(nn.Module):
@@ -19,7 +18,7 @@ class ConvBlock(nn.Module):
         self.norm = nn.GroupNorm(8 * k, cout * k)
 
     def forward(self, x):
-        return F.mish(self.norm(self.conv(x)))
+        return mish(self.norm(self.conv(x)))
 
 
 class ResBlock(nn.Module):
@@ -31,7 +30,7 @@ class ResBlock(nn.Module):
         self.skip = nn.Conv1d(cin * k, cout * k, 1, groups=k) if cin != cout else nn.Identity()
 
     def forward(self, x, c):  # x (B, K·cin, L), c (K, B, cond_dim)
-        film = self.film(F.mish(c))  # (K, B, 2·cout)
+        film = self.film(mish(c))  # (K, B, 2·cout)
         kk, b, _ = film.shape
         scale, shift = film.view(kk, b, 2, self.cout).permute(2, 1, 0, 3).reshape(2, b, kk * self.cout, 1)
         h = self.block1(x) * scale + shift

@@ -9,7 +9,6 @@ keypoint coordinates alone barely carry). A Linear → LayerNorm maps them to `o
 Input (N, C, H, W): uint8 in [0, 255] or float in [0, 1]; it is scaled to [-1, 1] inside.
 """
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 
