@@ -28,14 +28,15 @@ ARM_BUDGET = {
 # Why these course settings: chosen on validation seeds (env seeds 50000..) and held-out
 # demonstrations by `reproduce arm-recipe` (data/results/arm_recipe.json; DP, one seed, 20 episodes
 # per task). From the base row (x0 prediction, relative end-effector targets, 200 demos, 4000 steps
-# of batch 256: 68%), undoing x0 prediction cost the most (epsilon: 22%), then absolute actions
+# of batch 256: 66%), undoing x0 prediction cost the most (epsilon: 22%), then absolute actions
 # (absolute joint targets 42%, absolute end-effector targets 44%) and uniform window sampling (60%,
-# reach 30%); 500 demos did not help at that step count (68%), 50 hurt (58%); training longer helped
-# the most (2000 / 4000 / 8000 steps: 44 / 68 / 86%), relative *joint* targets beat relative
-# end-effector ones (79% vs 68% at 4000 steps; 90% at 8000) and simulate ~2x faster (no IK); 8 expert
-# steps past each success helped (83% vs 68%). At equal compute, 16000 steps of batch 128 beat 8000
-# of batch 256 (98% vs 90%), but exceeds the 6-minute budget per policy; 12000 steps of batch 128
-# fits it: 95%, and 98% with the 8 steps past success -- the recipe below.
+# reach 30%); 500 demos did not help at that step count (68%), 50 hurt (58%); DDPM-100 instead of
+# DDIM-10 and a binary gripper did not help (59%, 65%); training longer helped the most (2000 /
+# 8000 steps: 44 / 86%), relative *joint* targets beat relative end-effector ones (79% at 4000
+# steps; 90% at 8000) and simulate ~2x faster (no IK); 8 expert steps past each success helped (82%).
+# At equal compute, 16000 steps of batch 128 beat 8000 of batch 256 (98% vs 90%) but exceed the
+# 6-minute budget per policy; 12000 steps of batch 128 fit it: 95%, and 98% with the 8 steps past
+# success -- the recipe below.
 ARM_RECIPE_REASON = ("validation-seed success 97.5% (DP, reproduce arm-recipe row 'relative joint targets, 12000 "
                      "steps of batch 128, 8 steps past success'); x0 prediction, relative actions, task-balanced "
                      "windows and more steps mattered most; see the comment above ARM_BUDGET")
@@ -496,11 +497,12 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
         ckpt = ckpt_dir / f"{_slug(name)}.pt"
         kind = study["policy"]
         train_recipe = {k: v for k, v in recipe.items()}
-        if name in old and _checkpoint_matches(ckpt, kind, 0, train_recipe, budget, tasks):
-            table["rows"][name] = old[name]
+        samplers = {"eval": None, **({k: v for k, v in study["eval_only"].items()} if name == "base" else {})}
+        produced = [name] + [k for k in samplers if k != "eval"]  # the rows this job writes
+        if all(k in old for k in produced) and _checkpoint_matches(ckpt, kind, 0, train_recipe, budget, tasks):
+            table["rows"].update({k: old[k] for k in produced})
             skipped.append(name)
             continue
-        samplers = {"eval": None, **({k: v for k, v in study["eval_only"].items()} if name == "base" else {})}
         jobs[name] = (kind, 0, budget, ckpt, train_recipe, tasks, VAL_SEED, episodes, samplers)
     if progress:
         print(f"skipping {len(skipped)} rows already done: {', '.join(skipped) or 'none'}; {len(jobs)} to run", flush=True)

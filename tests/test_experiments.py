@@ -125,3 +125,20 @@ def test_reproduce_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
     ckpt.write_bytes(ckpt.read_bytes()[:100])
     reproduce_arm_multitask("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
     assert f"skipping 1 (policy, seed) pairs already done: {kind} seed 0; 1 to run" in capsys.readouterr().out
+
+
+def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypatch):
+    """A rerun of the recipe study skips a row already done, and keeps the rows evaluated from its model."""
+    from fdp_lite import experiments
+
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    monkeypatch.setattr(experiments, "RECIPE_STUDY", {
+        "policy": "dp", "base": dict(experiments.RECIPE_STUDY["base"]), "rows": {"base": {}},
+        "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm")}, "episodes": 2})
+    out = tmp_path / "recipe.json"
+    first = experiments.reproduce_arm_recipe("fast", out, jobs_at_once=1, progress=False)
+    assert set(first["rows"]) == {"base", "DDPM-100 sampler"}
+    assert first["rows"]["DDPM-100 sampler"]["eval_only_of"] == "base"
+    again = experiments.reproduce_arm_recipe("fast", out, jobs_at_once=1)
+    assert "skipping 1 rows already done: base; 0 to run" in capsys.readouterr().out
+    assert again["rows"] == first["rows"]
