@@ -28,6 +28,7 @@ import torch
 from .replay import _seed, check_out, record_rollout, replay_html
 
 ALL_LABEL = "all (composed)"
+CLOSE_CAMERA = (0.45, -0.5, 0.4)  # nearer than a replay's default: a chunk's hand path spans only ~10-20 cm
 
 
 def component_labels(policy):
@@ -125,7 +126,7 @@ def components_html(policy, task, seed=0, out="build/components.html", max_steps
     chunks = component_chunks(policy, env, seed)
     paths = component_paths(policy, env, chunks)
     still = record_rollout(env, None, task=task, seed=seed, max_steps=0)  # no step: the reset state alone
-    replay_html(still, out, paths=paths, play=False)
+    replay_html(still, out, paths=paths, play=False, camera=CLOSE_CAMERA)
     colors = replay_html.last["colors"]
 
     recs = component_rollouts(policy, task, seed, max_steps)

@@ -127,7 +127,7 @@ def pose_frames(rec, moving_only=True):
     return frames
 
 
-def replay_html(recordings, out, paths=None, fps=None, play=True):
+def replay_html(recordings, out, paths=None, fps=None, play=True, camera=CAMERA_POSITION):
     """Draw the scene, animate the recording(s), overlay paths and write offline HTML to `out`.
 
     recordings: a Recording or a list of them (same scene, e.g. seeds of one task): the
@@ -136,6 +136,7 @@ def replay_html(recordings, out, paths=None, fps=None, play=True):
     paths: dict label -> (N, 3) points, one polyline and colour per label (PATH_COLORS in order);
       default: each recording's end-effector path, labelled "<task> seed <seed>".
     fps: animation frame rate (default: real time, 1 / control_dt).
+    camera: where the page's camera starts (world frame; it looks at the origin).
     Returns the path written. `replay_html.last` holds what was drawn (frames, paths, colours).
     """
     from . import scene3d
@@ -157,7 +158,7 @@ def replay_html(recordings, out, paths=None, fps=None, play=True):
         scene3d.polyline(vis, f"{PATHS_PREFIX}/{_node_name(label)}", pts, colors[label], linewidth=3.0)
     frames = [f for r in recs for f in pose_frames(r)]
     scene3d.animate(vis, frames, fps=fps, play=play)
-    set_camera(vis)
+    set_camera(vis, camera)
     out.write_text(vis.static_html(), encoding="utf-8")
     replay_html.last = {"frames": len(frames), "paths": list(paths), "colors": colors, "fps": fps}
     return out
