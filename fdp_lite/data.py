@@ -437,7 +437,7 @@ class SequenceDataset(torch.utils.data.Dataset):
                 return self.gather(torch.randint(0, n, (batch_size,), generator=generator))
             return draw
         task_of = np.asarray(self.demos.tasks)[self.episode_of.numpy()]
-        names, inverse, counts = np.unique(task_of, return_inverse=True, return_counts=True)
+        _, inverse, counts = np.unique(task_of, return_inverse=True, return_counts=True)
         weights = torch.as_tensor(1.0 / counts[inverse], dtype=torch.float64)
 
         def draw_balanced(generator=None):
@@ -460,20 +460,20 @@ def fit_normalizer(policy_or_normalizer, demos):
     A policy with relative actions (`config.action_relative_to`) is fitted on the relative
     chunks of every window of `demos` (a SequenceDataset)."""
     norm = getattr(policy_or_normalizer, "normalizer", policy_or_normalizer)
-    policy = policy_or_normalizer if norm is not policy_or_normalizer else None
-    if policy is not None and policy.config.action_relative_to:
-        if not isinstance(demos, SequenceDataset):
-            raise ValueError("demos: got raw demonstrations, expected a SequenceDataset for a policy with "
-                             "relative actions (their range depends on the windows)")
-        windows = demos.gather(torch.arange(len(demos)))
-        return norm.fit(obs=demos.demos.obs, action=policy.relative(windows["obs"], windows["action"]))
     if not hasattr(norm, "fit"):
         raise ValueError(f"policy_or_normalizer: got {type(policy_or_normalizer).__name__}, "
                          f"expected a policy or a fdp_lite.normalizer.Normalizer")
-    d = demos.demos if isinstance(demos, SequenceDataset) else as_demos(demos)
-    action_dim = demos.action_dim if isinstance(demos, SequenceDataset) else d.action_dim
-    if norm.obs_scale.numel() != d.obs_dim or norm.action_scale.numel() != action_dim:
-        raise ValueError(f"demos: got obs_dim {d.obs_dim}, action_dim {action_dim}, expected the normalizer's "
+    windowed = isinstance(demos, SequenceDataset)
+    d = demos.demos if windowed else as_demos(demos)
+    action = demos.action if windowed else d.action
+    if norm.obs_scale.numel() != d.obs_dim or norm.action_scale.numel() != action.shape[-1]:
+        raise ValueError(f"demos: got obs_dim {d.obs_dim}, action_dim {action.shape[-1]}, expected the normalizer's "
                          f"{norm.obs_scale.numel()}, {norm.action_scale.numel()}")
-    action = demos.action if isinstance(demos, SequenceDataset) else d.action
+    config = getattr(policy_or_normalizer, "config", None)
+    if config is not None and config.action_relative_to:
+        if not windowed:
+            raise ValueError("demos: got raw demonstrations, expected a SequenceDataset for a policy with "
+                             "relative actions (their range depends on the windows)")
+        windows = demos.gather(torch.arange(len(demos)))
+        action = policy_or_normalizer.relative(windows["obs"], windows["action"])
     return norm.fit(obs=d.obs, action=action)

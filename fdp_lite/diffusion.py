@@ -56,7 +56,7 @@ class NoiseSchedule:
 
     def q_sample(self, x0, t, noise):
         """Forward noising: x_t for a batch of clean samples x0 (B, ...) at integer steps t (B,)."""
-        ab = self.alphas_cumprod.to(x0.device)[t].view(-1, *([1] * (x0.dim() - 1)))
+        ab = self._ab(t, x0)
         return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
 
     def _ab(self, t, x):
@@ -77,8 +77,7 @@ class NoiseSchedule:
 
     def predict_x0(self, x_t, eps, t):
         """The clean sample implied by ε at step t, clipped when `clip_sample`."""
-        ab = self.alpha_bar(t)
-        x0 = (x_t - (1 - ab).sqrt() * eps) / ab.sqrt()
+        x0 = self.x0_from_eps(x_t, eps, t)
         return x0.clamp(-self.clip_range, self.clip_range) if self.clip_sample else x0
 
     # -- reverse steps -------------------------------------------------------------------

@@ -80,7 +80,7 @@ def recipe_config(recipe, obs_dim):
         raise ValueError(f"recipe obs: got {r['obs']!r}, expected 'all' or 'absolute'")
     if r["gripper"] not in ("raw", "binary"):
         raise ValueError(f"recipe gripper: got {r['gripper']!r}, expected 'raw' or 'binary'")
-    obs_indices = () if r["obs"] == "all" else tuple(i for i in range(obs_dim) if i < OBS_LAYOUT["rel_red"].start)
+    obs_indices = () if r["obs"] == "all" else tuple(range(min(obs_dim, OBS_LAYOUT["rel_red"].start)))
     return dict(prediction=r["prediction"], action_space=space, action_relative_to=rel,
                 binary_action_dims=(da - 1,) if r["gripper"] == "binary" else (), obs_indices=obs_indices)
 

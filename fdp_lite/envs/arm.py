@@ -106,10 +106,15 @@ def yaw_of(xmat):
     return float(np.arctan2(r[1, 0], r[0, 0]))
 
 
+def quat_yaw(quat):
+    """The yaw about world z of a (w, x, y, z) quaternion."""
+    w, x, y, z = quat
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
 def cube_yaw_features(quat):
     """(sin 4θ, cos 4θ) of a cube's yaw θ: the same for every face of it that points forward."""
-    w, x, y, z = quat
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw = quat_yaw(quat)
     return np.sin(4 * yaw), np.cos(4 * yaw)
 
 # the arm's home configuration: pinch site at (0, 0.15, 0.25), pointing down (found by IK once)

@@ -19,7 +19,7 @@ Multimodal demonstrations (`expert.mode`, drawn from the expert's seed per episo
 import numpy as np
 from dm_control.utils.inverse_kinematics import qpos_from_site_pose
 
-from .arm import BRICK_HALF
+from .arm import BRICK_HALF, quat_yaw
 from .registry import check_task
 
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])      # pinch site pointing down (world frame)
@@ -43,9 +43,7 @@ def down_quat(yaw):
 
 def brick_yaw(quat):
     """The brick's yaw about z, folded into [-pi/4, pi/4) (a cube looks the same every 90 deg)."""
-    w, x, y, z = quat
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    return (quat_yaw(quat) + np.pi / 4) % (np.pi / 2) - np.pi / 4
 
 
 class Expert:
