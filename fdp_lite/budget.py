@@ -5,11 +5,27 @@ from edits. Notebooks read it once in their `parameters` cell:
 
     budget = fdp_lite.budget.current()
     steps = fdp_lite.budget.pick(fast=200, course=3000, full=20000)
+
+The arm experiments (`python -m fdp_lite train` / `reproduce`, and notebook 06) read their sizes
+from one table, ARM_BUDGET: a row per budget, plus named rows for what a notebook trains live
+that is smaller than the command's row of the same budget.
 """
 import os
 
 BUDGETS = ("fast", "course", "full")
 DEFAULT = "course"
+
+# Arm-task training and evaluation sizes: demonstrations per task, gradient steps, batch,
+# evaluation episodes per task, validation-MSE measurements per run. Why the course row is what
+# it is: beside ARM_RECIPE in fdp_lite.experiments.
+ARM_BUDGET = {
+    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=3, val_points=2),
+    "course": dict(demos=200, steps=12000, batch=128, eval_episodes=40, val_points=16),
+    "full": dict(demos=500, steps=50000, batch=256, eval_episodes=100, val_points=25),
+    # notebook 06's live FDP at the course budget: a few minutes on a laptop, not the command's
+    # six; the notebook analyses the committed `course` checkpoints beside it
+    "course-live": dict(demos=50, steps=1500, batch=128, eval_episodes=10, val_points=16),
+}
 
 
 def check(name):
@@ -27,3 +43,10 @@ def current():
 def pick(fast, course, full, budget=None):
     """The value for the current (or given) budget."""
     return {"fast": fast, "course": course, "full": full}[check(budget or current())]
+
+
+def arm_row(name):
+    """The ARM_BUDGET row called `name` (a budget or a named row), else a clear ValueError."""
+    if name not in ARM_BUDGET:
+        raise ValueError(f"budget: got {name!r}, expected one of {', '.join(ARM_BUDGET)}")
+    return ARM_BUDGET[name]

@@ -106,10 +106,15 @@ class NoiseSchedule:
             x_prev = x_prev + std * noise
         return x_prev
 
-    def sample(self, eps_fn, x_T, sampler="ddpm", num_steps=None, eta=0.0, generator=None, callback=None):
+    def sample(self, eps_fn, x_T, sampler="ddpm", num_steps=None, eta=0.0, generator=None, callback=None,
+               corrector=None):
         """Run the reverse chain from x_T with `eps_fn(x_t, t) -> ε`. Returns x_0.
 
-        `callback(t, x_t)` (optional) sees every intermediate sample, e.g. for a plot.
+        The one reverse-diffusion loop of the library. Two per-level hooks:
+        `corrector(x_t, t) -> x_t` runs at each noise level before its reverse step (e.g. Langevin
+        steps targeting that level's density); `callback(t, x)` sees every new sample after the
+        step (e.g. for a plot). Random draws per level, in order: the corrector's, then the step's
+        noise from `generator`.
         """
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler: got {sampler!r}, expected one of {SAMPLERS}")
@@ -117,6 +122,8 @@ class NoiseSchedule:
         x = x_T
         for i, t in enumerate(steps):
             prev_t = steps[i + 1] if i + 1 < len(steps) else -1
+            if corrector is not None:
+                x = corrector(x, t)
             eps = eps_fn(x, t)
             noise = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
             if sampler == "ddpm":

@@ -16,7 +16,6 @@ episode); with a deterministic agent both give identical results. Policy samplin
 from a torch generator seeded with `seed`, so a run is reproducible, but the batched and
 sequential runs draw different noise for a stochastic policy.
 """
-import json
 import math
 import time
 from collections import deque
@@ -24,6 +23,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
+
+from .checkpoint import load_checkpoint
+from .envs import check_task, make_env, make_expert
 
 
 def wilson_interval(successes, n, z=1.96):
@@ -66,7 +69,7 @@ class PolicyAgent:
             raise ValueError(f"checkpoint: got a policy with image_shape {self.image_shape}, expected "
                              f"{tuple(env.image_obs().shape)} (env.image_obs()) for task {task!r}")
 
-    def reset(self, i, env, obs):
+    def reset(self, i, env, obs, seed):
         self.history[i] = deque([np.asarray(obs, np.float32)] * self.To, maxlen=self.To)
         if self.image_shape:
             self.envs[i] = env
@@ -92,16 +95,14 @@ class ExpertAgent:
     """The task's scripted expert, one per episode (seeded like the episode), one action per plan."""
 
     def __init__(self, task):
-        from .envs.experts import make_expert
-
-        self.make_expert, self.task = make_expert, task
+        self.task = task
         self.experts = {}
 
     def check(self, env, task):
         pass
 
-    def reset(self, i, env, obs):
-        self.experts[i] = self.make_expert(self.task, seed=self.seeds[i])
+    def reset(self, i, env, obs, seed):
+        self.experts[i] = make_expert(self.task, seed=seed)
         self.experts[i].reset(env)
 
     def observe(self, i, obs):
@@ -111,22 +112,28 @@ class ExpertAgent:
         return np.stack([np.asarray(self.experts[i].act(envs[i]), np.float32) for i in live])[:, None]
 
 
-def make_agent(agent, task, seed):
+def make_agent(agent, task, seed, options=None):
+    """The evaluator's agent for `agent`: 'expert', a fdp_lite Policy (sampled with `options`),
+    or an object with this module's agent methods (check, reset, observe, plan)."""
     if isinstance(agent, str):
         if agent != "expert":
             raise ValueError(f"agent: got {agent!r}, expected a fdp_lite Policy or 'expert'")
         return ExpertAgent(task)
     if hasattr(agent, "predict_action") and hasattr(agent, "config"):
-        return PolicyAgent(agent, seed)
+        return PolicyAgent(agent, seed, options)
+    if options:
+        raise ValueError(f"options: got {options!r}, expected none for an agent that is not a fdp_lite Policy")
     if hasattr(agent, "plan") and hasattr(agent, "reset"):
         return agent  # an agent object of this module's shape
     raise ValueError(f"agent: got {type(agent).__name__}, expected a fdp_lite Policy or 'expert'")
 
 
 # -- the evaluators ---------------------------------------------------------------------------------
-def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True):
+def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True, options=None):
     """Success of `agent` on `episodes` episodes of `task` (env seeds seed .. seed+episodes-1),
     all environments stepped in lockstep with one agent call per chunk for all live episodes.
+    `options` go to every `predict_action` call of a policy: sampler, num_steps, and for FDP
+    component, mask or weights (e.g. {"sampler": "ddpm", "num_steps": 100}).
 
     Returns a dict: task, episodes, successes, success_rate, ci95 (low, high), episode_lengths,
     success (per episode), seeds, seconds, policy_calls, agent_seconds (the part of the seconds
@@ -135,17 +142,18 @@ def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2,
     task, episodes, seed = _check_args(task, episodes, seed)
     start = time.perf_counter()
     envs = env_pool(task, episodes, _action_space(agent))
-    return _run(agent, task, list(range(episodes)), seed, lambda i: envs[i], lockstep=True, start=start,
-                video_dir=video_dir, video_episodes=video_episodes, progress=progress)
+    return _run(make_agent(agent, task, seed, options), task, list(range(episodes)), seed, lambda i: envs[i],
+                lockstep=True, start=start, video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
 
-def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True):
+def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True,
+                        options=None):
     """The same episodes as `evaluate`, played one after another in one environment."""
     task, episodes, seed = _check_args(task, episodes, seed)
     start = time.perf_counter()
     env = env_pool(task, 1, _action_space(agent))[0]
-    return _run(agent, task, list(range(episodes)), seed, lambda i: env, lockstep=False, start=start,
-                video_dir=video_dir, video_episodes=video_episodes, progress=progress)
+    return _run(make_agent(agent, task, seed, options), task, list(range(episodes)), seed, lambda i: env,
+                lockstep=False, start=start, video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
 
 _POOL = {}
@@ -155,8 +163,6 @@ def env_pool(task, n, action_space="joint"):
     """n environments of `task` reading actions in `action_space`, built once per process and
     reused (every episode starts with reset(seed), which sets the whole state; building one takes
     ~60 ms)."""
-    from .envs.arm import make_env
-
     pool = _POOL.setdefault((task, action_space), [])
     while len(pool) < n:
         pool.append(make_env(task, action_space=action_space))
@@ -169,8 +175,6 @@ def _action_space(agent):
 
 
 def _check_args(task, episodes, seed):
-    from .envs.registry import check_task
-
     check_task(task)
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")
@@ -180,10 +184,6 @@ def _check_args(task, episodes, seed):
 
 
 def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episodes, progress):
-    from tqdm.auto import tqdm
-
-    agent = make_agent(agent, task, seed)
-    agent.seeds = {i: seed + i for i in ids}
     agent.check(env_of(ids[0]), task)
     recorders = {i: _Video(video_dir, task, seed + i) for i in ids[:video_episodes]} if video_dir else {}
     lengths, success = {}, {}
@@ -194,7 +194,7 @@ def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episo
         envs = {i: env_of(i) for i in group}
         for i in group:
             obs = envs[i].reset(seed=seed + i)
-            agent.reset(i, envs[i], obs)
+            agent.reset(i, envs[i], obs, seed + i)
             if i in recorders:
                 recorders[i].add(envs[i])
         live = list(group)
@@ -254,49 +254,11 @@ class _Video:
         return self.path
 
 
-# -- the command ------------------------------------------------------------------------------------
 def load_agent(checkpoint):
     """'expert', or the policy stored at this checkpoint path."""
     if checkpoint == "expert":
         return "expert"
-    from .checkpoint import load_checkpoint
-
     try:
         return load_checkpoint(checkpoint)
     except FileNotFoundError as e:
         raise ValueError(f"--checkpoint: got {checkpoint!r}, expected 'expert' or an existing checkpoint file") from e
-
-
-def eval_command(args):
-    """`python -m fdp_lite eval --checkpoint PATH|expert --tasks a,b --episodes N --seed S [--json] [--video DIR]`."""
-    from .envs.registry import check_task
-    from .report import table
-
-    if args.episodes < 1:
-        raise ValueError(f"--episodes: got {args.episodes}, expected >= 1")
-    if args.seed < 0:
-        raise ValueError(f"--seed: got {args.seed}, expected >= 0")
-    tasks = [t.strip() for t in str(args.tasks).split(",") if t.strip()]
-    if not tasks:
-        raise ValueError(f"--tasks: got {args.tasks!r}, expected comma-separated task names")
-    for t in tasks:
-        check_task(t)
-    agent = load_agent(args.checkpoint)
-    results = []
-    for t in tasks:
-        r = evaluate(agent, t, args.episodes, args.seed, video_dir=args.video, progress=not args.json)
-        results.append(r)
-    if args.json:
-        print(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed,
-                          "results": [{k: r[k] for k in ("task", "episodes", "successes", "success_rate", "ci95",
-                                                         "episode_lengths", "seconds", "videos")} for r in results]},
-                         indent=2))
-    else:
-        table([{"task": r["task"], "episodes": r["episodes"], "successes": r["successes"],
-                "success": f"{r['success_rate']:.1%}", "95% CI": f"[{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}]",
-                "mean length": round(float(np.mean(r["episode_lengths"])), 1), "seconds": r["seconds"]}
-               for r in results], title=f"success of {args.checkpoint} (seeds {args.seed}..{args.seed + args.episodes - 1})")
-        for r in results:
-            for v in r["videos"]:
-                print(f"video: {v}")
-    return 0

@@ -7,27 +7,32 @@ are matched to FDP's (`match_params`); no task id anywhere. Demonstrations are c
 scripted experts (seeds from 0) and cached under build/demos/; evaluation uses other seeds.
 """
 import json
+import multiprocessing as mp
+import os
 import platform
-import sys
 import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from .budget import ARM_BUDGET, arm_row
 from .budget import check as check_budget
-from .paths import build_dir, write_json_atomic
+from .checkpoint import load_checkpoint, save_checkpoint
+from .data import SequenceDataset, concat, load_demos
+from .data.collection import collect
+from .envs import ACTION_SPACES, OBS_LAYOUT, TASKS, check_task, task_names
+from .evaluate import evaluate, wilson_interval
+from .normalizer import fit_normalizer
+from .paths import REPO, build_dir, write_json_atomic
+from .policies import POLICIES, PolicyConfig, make_policy, match_params
+from .train import fit
 
-# Step counts per budget. Validation MSE is measured `val_points` times over a run.
-ARM_BUDGET = {
-    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=3, val_points=2),
-    "course": dict(demos=200, steps=12000, batch=128, eval_episodes=40, val_points=16),
-    "full": dict(demos=500, steps=50000, batch=256, eval_episodes=100, val_points=25),
-}
-# Why these course settings: chosen on validation seeds (env seeds 50000..) and held-out
-# demonstrations by `reproduce arm-recipe` (data/results/arm_recipe.json; DP, one seed, 20 episodes
-# per task). From the base row (x0 prediction, relative end-effector targets, 200 demos, 4000 steps
+# Why the course settings (ARM_BUDGET["course"] in fdp_lite.budget): chosen on validation seeds
+# (env seeds 50000..) and held-out demonstrations by `reproduce arm-recipe`
+# (data/results/arm_recipe.json; DP, one seed, 20 episodes per task). From the base row (x0 prediction, relative end-effector targets, 200 demos, 4000 steps
 # of batch 256: 66%), undoing x0 prediction cost the most (epsilon: 22%), then absolute actions
 # (absolute joint targets 42%, absolute end-effector targets 44%) and uniform window sampling (60%,
 # reach 30%); 500 demos did not help at that step count (68%), 50 hurt (58%); DDPM-100 instead of
@@ -39,7 +44,7 @@ ARM_BUDGET = {
 # success -- the recipe below.
 ARM_RECIPE_REASON = ("validation-seed success 97.5% (DP, reproduce arm-recipe row 'relative joint targets, 12000 "
                      "steps of batch 128, 8 steps past success'); x0 prediction, relative actions, task-balanced "
-                     "windows and more steps mattered most; see the comment above ARM_BUDGET")
+                     "windows and more steps mattered most; see the comment above ARM_RECIPE_REASON")
 # The arm policy: FDP with K=4 FiLM-MLP components; the others are width-matched to its size.
 ARM_POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim", num_inference_steps=10)
 # How actions, observations and the diffusion target are represented (the recipe study's knobs):
@@ -63,8 +68,6 @@ DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-di
 
 def recipe_config(recipe, obs_dim):
     """The PolicyConfig fields a recipe sets (action space, relative dims, obs dims, target)."""
-    from .envs.arm import ACTION_SPACES, OBS_LAYOUT
-
     r = {**ARM_RECIPE, **recipe}
     space = "ee" if r["action"].startswith("ee") else "joint"
     da = ACTION_SPACES[space]
@@ -86,8 +89,6 @@ def recipe_config(recipe, obs_dim):
 
 
 def _tasks(tasks):
-    from .envs.registry import TASKS, check_task
-
     names = [t.strip() for t in (tasks.split(",") if isinstance(tasks, str) else tasks) if t.strip()]
     if not names:
         raise ValueError(f"tasks: got {tasks!r}, expected one or more task names")
@@ -105,8 +106,6 @@ def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0):
     """One demonstration file per task. With `demos_dir` the files must be there
     (`<dir>/<task>.npz`); otherwise they are collected into build/demos/ when absent
     (`settle` expert steps past each success, see data.record_episode)."""
-    from .data import collect
-
     paths = []
     for task in tasks:
         if demos_dir is not None:
@@ -127,22 +126,18 @@ def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0):
 def split_episodes(demos, fraction=VAL_FRACTION):
     """Held-out validation episodes: the last `fraction` of each task's episodes (at least one,
     when a task has two or more)."""
-    from .data import _from_episodes
-
     tasks = np.asarray(demos.tasks)
     val = np.zeros(len(tasks), bool)
     for t in np.unique(tasks):
         idx = np.flatnonzero(tasks == t)
         k = max(1, int(round(fraction * len(idx)))) if len(idx) > 1 else 0
         val[idx[len(idx) - k:]] = True
-    return _from_episodes(demos, np.flatnonzero(~val)), (_from_episodes(demos, np.flatnonzero(val)) if val.any() else None)
+    return demos.subset(np.flatnonzero(~val)), (demos.subset(np.flatnonzero(val)) if val.any() else None)
 
 
 def arm_config(kind, sizes, recipe=None, width=None):
     """The PolicyConfig for `kind` on data of these sizes under a recipe, parameter-matched to FDP
     (FDP's component width `width`, default ARM_POLICY's)."""
-    from .policies import PolicyConfig, make_policy, match_params
-
     policy = {**ARM_POLICY, **({"width": width} if width else {})}
     cfg = PolicyConfig(**sizes, **policy, **recipe_config(recipe or {}, sizes["obs_dim"]))
     return cfg if kind == "fdp" else match_params(kind, cfg, make_policy("fdp", cfg))
@@ -157,18 +152,13 @@ def validation_mse(policy, batch, seed=0):
                        - norm.normalize(policy.relative(batch["obs"], batch["action"]), "action")) ** 2).item()
 
 
-def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progress=True, recipe=None):
+def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progress=True, recipe=None):
     """Train one policy on the demonstrations of `tasks`; writes the checkpoint (EMA weights) and
-    a training log `<out>.log.json`. Returns the log.
+    a training log `<out>.log.json`. Returns the log. `budget` names an ARM_BUDGET row.
 
     `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps` /
     `batch` (and `width`, FDP's component width) -- the recipe study's rows."""
-    from .checkpoint import save_checkpoint
-    from .data import SequenceDataset, concat, fit_normalizer, load_demos
-    from .policies import POLICIES, make_policy
-    from .train import fit
-
-    b = {**ARM_BUDGET[check_budget(budget)]}
+    b = {**arm_row(budget)}
     recipe = dict(recipe or {})
     for k in BUDGET_KEYS:
         b[k] = recipe.pop(k, b[k])
@@ -217,24 +207,12 @@ def train(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progre
     return log
 
 
-def train_command(args):
-    if args.suite != "arm":
-        raise ValueError(f"--suite: got {args.suite!r}, expected 'arm'")
-    log = train(args.tasks, args.policy, args.budget, args.seed, args.out, args.demos)
-    last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
-    print(json.dumps({k: log[k] for k in ("policy", "tasks", "params", "steps", "train_seconds", "checkpoint")}
-                     | {"final_loss": float(np.mean(log["loss"][-50:])), "final_val_mse": last}, indent=1))
-    return 0
-
-
 # -- reproduce: resumable runs of (policy, seed) jobs, two at a time on a 2-core machine ---------------
 def _job(args):
     """One job in a worker process: train a policy, evaluate it; returns the result row."""
     kind, seed, budget, ckpt, recipe, tasks, eval_seed, episodes, samplers = args
     torch.set_num_threads(1)
-    from .checkpoint import load_checkpoint
-
-    log = train(tasks, kind, budget, seed, ckpt, progress=False, recipe=recipe)
+    log = train_arm(tasks, kind, budget, seed, ckpt, progress=False, recipe=recipe)
     policy = load_checkpoint(ckpt, kind=kind)
     res = {"seed": seed, "train_seconds": log["train_seconds"], "checkpoint": _rel(ckpt), "params": log["params"],
            "width": log["config"]["width"], "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None}
@@ -246,8 +224,6 @@ def _job(args):
 def evaluate_tasks(policy, tasks, episodes, seed, options=None):
     """Success per task (batched evaluator) with `options` applied to the policy's config (e.g.
     {"sampler": "ddpm"}); returns {"tasks": {...}, "mean_success", "eval_seconds"}."""
-    from .evaluate import evaluate
-
     t0 = time.perf_counter()
     config = policy.config
     if options:
@@ -268,8 +244,6 @@ def evaluate_tasks(policy, tasks, episodes, seed, options=None):
 def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
     """Whether the checkpoint at `path` was trained for exactly this job (kind, seed, recipe, steps,
     demos, tasks); an unreadable file does not match."""
-    from .checkpoint import load_checkpoint
-
     if not Path(path).exists():
         return False
     try:
@@ -307,11 +281,6 @@ def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=Tru
     """Run `jobs` ({key: job args}) `jobs_at_once` at a time in worker processes; after each one,
     `on_result(key, result)` updates `table`, which is written to `out` atomically. The
     demonstrations the jobs need are collected first (each file once)."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from .paths import write_json_atomic
-
     if not jobs:
         return
     start = time.perf_counter()
@@ -344,7 +313,7 @@ def _load_table(out, experiment, budget):
 
 
 def _machine():
-    return {"cpu_count": __import__("os").cpu_count(), "threads_per_job": 1, "python": platform.python_version(),
+    return {"cpu_count": os.cpu_count(), "threads_per_job": 1, "python": platform.python_version(),
             "torch": torch.__version__, "platform": platform.platform()}
 
 
@@ -354,9 +323,6 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
     the batched evaluator (eval seeds EVAL_SEED + 1000 * seed ..), and write the table after every
     (policy, seed). Resumable: pairs already in the table whose checkpoint exists and matches are
     skipped (and named)."""
-    from .envs.registry import task_names
-    from .evaluate import wilson_interval
-
     budget = check_budget(budget)
     b = ARM_BUDGET[budget]
     if not isinstance(seeds, int) or seeds < 1:
@@ -397,15 +363,14 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
         res.update(res.pop("eval"))
         row = table["policies"][kind]
         row["per_seed"] = sorted([r for r in row["per_seed"] if r["seed"] != seed] + [res], key=lambda r: r["seed"])
-        _summarize(row, tasks, wilson_interval)
+        _summarize(row, tasks)
         _finish(table)
 
     for row in table["policies"].values():
         if row["per_seed"]:
-            _summarize(row, tasks, wilson_interval)
+            _summarize(row, tasks)
     _finish(table)
     run_jobs(jobs, table, out, lambda k: f"{k[0]} seed {k[1]}", on_result, jobs_at_once, progress)
-    from .paths import write_json_atomic
     table.pop("wall_seconds_before", None)
     write_json_atomic(out, table)
     return table
@@ -418,7 +383,7 @@ def _finish(table):
                                               key=lambda k: -table["policies"][k]["mean_success"])
 
 
-def _summarize(row, tasks, wilson_interval):
+def _summarize(row, tasks):
     """Per task: success pooled over seeds (with its Wilson interval) and the mean over seeds."""
     row["params"], row["width"] = row["per_seed"][0]["params"], row["per_seed"][0]["width"]
     row["tasks"] = {}
@@ -471,8 +436,6 @@ RECIPE_STUDY = {
 def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=True, command=None):
     """The recipe study (RECIPE_STUDY): per row, validation MSE on held-out demonstrations,
     success on validation seeds, train seconds. Resumable like `reproduce arm-multitask`."""
-    from .envs.registry import task_names
-
     budget = check_budget(budget)
     study = RECIPE_STUDY
     tasks = task_names("pretrain")
@@ -518,7 +481,6 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
         table["ranking"] = sorted(table["rows"], key=lambda k: -table["rows"][k]["mean_success"])
 
     run_jobs(jobs, table, out, str, on_result, jobs_at_once, progress)
-    from .paths import write_json_atomic
     table.pop("wall_seconds_before", None)
     table["ranking"] = sorted(table["rows"], key=lambda k: -table["rows"][k]["mean_success"])
     write_json_atomic(out, table)
@@ -527,33 +489,9 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
 
 def _rel(path):
     """A path as the repository sees it (relative when inside it), for the results files."""
-    from .paths import REPO
-
     path = Path(path).resolve()
     return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
 
 
 def _slug(name):
     return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
-
-
-def reproduce_command(args):
-    command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
-    if args.jobs < 1:
-        raise ValueError(f"--jobs: got {args.jobs}, expected >= 1")
-    if args.experiment == "arm-recipe":
-        table = reproduce_arm_recipe(args.budget, args.out or "data/results/arm_recipe.json", args.jobs, command=command)
-        for name in table["ranking"]:
-            r = table["rows"][name]
-            print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
-                  f"train {r['train_seconds']} s")
-        return 0
-    if args.experiment != "arm-multitask":
-        raise ValueError(f"experiment: got {args.experiment!r}, expected 'arm-multitask' or 'arm-recipe'")
-    table = reproduce_arm_multitask(args.budget, args.seeds, args.out or "data/results/arm_multitask.json",
-                                    jobs_at_once=args.jobs, command=command)
-    for kind, row in table["policies"].items():
-        if row["per_seed"]:
-            print(f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "
-                  + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in row["tasks"].items()))
-    return 0

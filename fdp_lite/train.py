@@ -2,7 +2,9 @@
 
 AdamW, cosine learning rate with linear warm-up, gradient clipping, an EMA copy of the
 weights (Diffusion Policy's schedule: decay = 1 − (1 + step)^−power, capped at 0.9999),
-a tqdm progress bar, and the loss streamed to a rerun figure when one is given.
+a tqdm progress bar, and the loss streamed to a figure when one is given. Every random draw
+(batches, noise, noise levels) comes from one torch generator seeded with `seed`: torch's
+global random state is neither read nor changed.
 """
 import copy
 import math
@@ -36,13 +38,13 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
         callback=None, callback_every=None):
     """Train `model` (anything with `compute_loss(batch)`) for `steps` gradient steps.
 
-    batch_fn(generator) -> batch draws one batch; `params` limits what is trained (default: all
-    parameters that require grad); `figure` is a `fdp_lite.viz` figure that receives the loss;
+    batch_fn(generator) -> batch draws one batch, and `model.compute_loss(batch, generator)` its
+    noise; `params` limits what is trained (default: all parameters that require grad); `figure`
+    (e.g. a `fdp_lite.viz.plots.Figure`) receives the loss through `figure.log_scalar(name, value, step)`;
     `callback(step, result)` runs every `callback_every` steps and after the last (e.g. validation).
     """
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps: got {steps!r}, expected an integer >= 1")
-    torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     params = [p for p in (params if params is not None else model.parameters()) if p.requires_grad]
     if not params:
@@ -57,7 +59,7 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
     model.train()
     bar = tqdm(range(steps), desc=desc, disable=not progress, mininterval=1.0)
     for step in bar:
-        loss = model.compute_loss(batch_fn(gen))
+        loss = model.compute_loss(batch_fn(gen), generator=gen)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss: got {loss.item()} at step {step}, expected a finite value")
         opt.zero_grad(set_to_none=True)
@@ -77,9 +79,7 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
         if step % log_every == 0 or step == steps - 1:
             bar.set_postfix(loss=f"{value:.4f}", refresh=False)
             if figure is not None:
-                from .viz.plots import log_scalar
-
-                log_scalar(figure, "loss", value, step)
+                figure.log_scalar("loss", value, step)
         if callback is not None and ((step + 1) % (callback_every or steps) == 0 or step == steps - 1):
             callback(step + 1, result)
     model.eval()

@@ -7,7 +7,7 @@ import torch
 
 from fdp_lite import data
 from fdp_lite.__main__ import main
-from fdp_lite.normalizer import Normalizer
+from fdp_lite.normalizer import Normalizer, fit_normalizer
 from fdp_lite.policies import PolicyConfig, make_policy
 
 
@@ -84,7 +84,7 @@ def test_normalizer_maps_the_data_to_minus_one_one_and_lives_in_the_policy():
     demos.action[:] = rng.uniform(-2, 7, demos.action.shape)
     demos.obs[:, 2] = 1.5  # a constant dimension stays finite (mapped to 0)
     policy = make_policy("dp", PolicyConfig(obs_dim=4, action_dim=7, width=16, depth=1))
-    data.fit_normalizer(policy, demos)
+    fit_normalizer(policy, demos)
     n = policy.normalizer
     for name, x in (("obs", demos.obs), ("action", demos.action)):
         y = n.normalize(torch.as_tensor(x), name)
@@ -95,7 +95,7 @@ def test_normalizer_maps_the_data_to_minus_one_one_and_lives_in_the_policy():
     assert torch.allclose(y.max(0).values, torch.full((7,), 1.0), atol=1e-5)
     assert "normalizer.action_scale" in policy.state_dict()  # saved with every checkpoint
     with pytest.raises(ValueError, match="obs_dim"):
-        data.fit_normalizer(Normalizer(5, 7), demos)
+        fit_normalizer(Normalizer(5, 7), demos)
 
 
 def test_demo_file_round_trip(tmp_path):
@@ -225,9 +225,9 @@ def test_relative_action_normalizer_is_fitted_on_relative_chunks():
 
     ds = data.SequenceDataset(make_demos(Do=3, Da=2))
     policy = make_policy("dp", PolicyConfig(obs_dim=3, action_dim=2, width=16, depth=1, action_relative_to=(0, -1)))
-    data.fit_normalizer(policy, ds)
+    fit_normalizer(policy, ds)
     w = ds.gather(torch.arange(len(ds)))
     rel = policy.normalizer.normalize(policy.relative(w["obs"], w["action"]), "action")
     assert rel.min().item() == pytest.approx(-1, abs=1e-5) and rel.max().item() == pytest.approx(1, abs=1e-5)
     with pytest.raises(ValueError, match="expected a SequenceDataset"):
-        data.fit_normalizer(policy, ds.demos)
+        fit_normalizer(policy, ds.demos)

@@ -10,8 +10,9 @@ import pytest  # noqa: E402
 
 from fdp_lite.envs import (ACTION_DIM, OBS_DIM, OBS_LAYOUT, TASKS, check_task,  # noqa: E402
                            make_env, make_expert, task_names)
+from fdp_lite.envs import arm  # noqa: E402
 from fdp_lite.envs.experts import MULTIMODAL  # noqa: E402
-from fdp_lite.envs.registry import tasks_command  # noqa: E402
+from fdp_lite.cli import tasks_command  # noqa: E402
 
 _ENVS = {}
 
@@ -214,3 +215,14 @@ def test_end_effector_actions_track_the_expert():
         env.step(np.zeros(7))
     with pytest.raises(ValueError, match="action_space: got 'torque'"):
         make_env("reach", action_space="torque")
+
+
+def test_home_qpos_is_what_ik_finds():
+    env = env_of("reach")
+    try:
+        q = env.solve_home()
+        assert np.array_equal(q, arm.HOME_QPOS)  # the constant is the IK solution, to the last bit
+        pos, _ = env.hand_pose(q)
+        assert np.linalg.norm(pos - np.array(arm.HOME_PINCH_POS)) < 1e-3
+    finally:
+        env.reset(seed=0)

@@ -8,7 +8,7 @@ from fdp_lite.__main__ import main
 from fdp_lite.checkpoint import load_checkpoint, save_checkpoint
 from fdp_lite.data import collect
 from fdp_lite.evaluate import evaluate
-from fdp_lite.experiments import train
+from fdp_lite.experiments import train_arm
 from fdp_lite.policies import PolicyConfig, make_policy
 
 
@@ -22,7 +22,7 @@ def demos_dir(tmp_path_factory):
 
 def test_train_writes_checkpoint_and_log(demos_dir, tmp_path):
     out = tmp_path / "fdp.pt"
-    log = train("reach", "fdp", "fast", seed=0, out=out, demos_dir=demos_dir, progress=False)
+    log = train_arm("reach", "fdp", "fast", seed=0, out=out, demos_dir=demos_dir, progress=False)
     saved = json.loads((tmp_path / "fdp.pt.log.json").read_text())
     assert saved["steps"] == len(saved["loss"]) == 20 and saved["val_episodes"] == 1
     assert [v["step"] for v in saved["val_mse"]] == [10, 20]
@@ -33,12 +33,12 @@ def test_train_writes_checkpoint_and_log(demos_dir, tmp_path):
 
 def test_held_out_tasks_for_pretraining_warn(demos_dir, tmp_path):
     with pytest.warns(UserWarning, match=r"tasks: \['cube-blue'\] are held out for adaptation"):
-        train("reach,cube-blue", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=demos_dir, progress=False)
+        train_arm("reach,cube-blue", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=demos_dir, progress=False)
 
 
 def test_no_demonstrations_found(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"demos: no demonstrations found for task 'stack'"):
-        train("stack", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=tmp_path, progress=False)
+        train_arm("stack", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=tmp_path, progress=False)
     with pytest.raises(SystemExit) as e:  # the CLI turns it into a usage error
         main(["train", "--tasks", "stack", "--policy", "dp", "--budget", "fast", "--demos", str(tmp_path)])
     assert e.value.code == 2
@@ -46,9 +46,9 @@ def test_no_demonstrations_found(tmp_path):
 
 def test_unknown_task_and_policy(tmp_path):
     with pytest.raises(ValueError, match="task: got 'lift'"):
-        train("lift", "dp", "fast", out=tmp_path / "x.pt", progress=False)
+        train_arm("lift", "dp", "fast", out=tmp_path / "x.pt", progress=False)
     with pytest.raises(ValueError, match=r"policy: got 'gpt', expected one of"):
-        train("reach", "gpt", "fast", out=tmp_path / "x.pt", progress=False)
+        train_arm("reach", "gpt", "fast", out=tmp_path / "x.pt", progress=False)
 
 
 def test_checkpoint_of_another_policy_type(tmp_path):

@@ -86,6 +86,10 @@ def test_mode_routes_on_noise_level_only():
     assert torch.allclose(gates, gates[:1].expand_as(gates))  # same step → same experts for any obs
     assert ((gates > 0).sum(-1) == 2).all() and torch.allclose(gates.sum(-1), torch.ones(8))
     assert policy.config.balance_weight == 0.01
+    off = make_policy("mode", policy.config.replace(balance_weight=0.0))  # balancing can be turned off
+    assert off.config.balance_weight == 0.0
+    off.compute_loss(batch())
+    assert off.aux_loss() == 0.0
 
 
 def test_sdp_picks_top2_of_4_by_observation():
@@ -242,7 +246,7 @@ def test_sample_prediction_loss_targets_the_clean_chunk(kind):
     noise = torch.randn(x0.shape, generator=g)
     t = torch.randint(0, 100, (8,), generator=g)
     cond = policy.features(b["obs"])
-    pred = policy.output_fn(cond, training=True)(policy.schedule.q_sample(x0, t, noise), t)
+    pred = policy.output_fn(cond)(policy.schedule.q_sample(x0, t, noise), t)
     assert abs(loss.item() - (torch.mean((pred - x0) ** 2) + policy.aux_loss()).item()) < 1e-5
     chunk = policy.sample(b["obs"], num_steps=4)
     assert chunk.shape == (8, 16, 3) and torch.isfinite(chunk).all()

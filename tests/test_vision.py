@@ -130,7 +130,7 @@ def test_evaluator_keeps_an_image_history():
     from fdp_lite.evaluate import PolicyAgent
 
     try:
-        env = make_env("cube-red", image=True)
+        env = make_env("cube-red")
         obs = env.reset(seed=0)
         frame = env.image_obs()
     except Exception as e:  # no OpenGL context here

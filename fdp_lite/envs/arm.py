@@ -47,6 +47,7 @@ import numpy as np  # noqa: E402
 from dm_control import mjcf  # noqa: E402
 from dm_control.entities.manipulators import kinova  # noqa: E402
 from dm_control.manipulation.shared import arenas  # noqa: E402
+from dm_control.utils.inverse_kinematics import qpos_from_site_pose  # noqa: E402
 
 from .registry import check_task  # noqa: E402
 
@@ -117,8 +118,11 @@ def cube_yaw_features(quat):
     yaw = quat_yaw(quat)
     return np.sin(4 * yaw), np.cos(4 * yaw)
 
-# the arm's home configuration: pinch site at (0, 0.15, 0.25), pointing down (found by IK once)
-HOME_QPOS = None
+# the arm's home configuration: pinch site at (0, 0.15, 0.25), pointing down; what
+# `ArmEnv.solve_home()` finds by IK (a test checks that it still does)
+HOME_QPOS = np.array([-1.8248126891156637, 3.1699082839488195, 0.9212648206520854, 6.003154105262104,
+                      1.0439340059059783, -0.5340475642382491])
+HOME_PINCH_POS = (0.0, 0.15, 0.25)
 
 
 def _build_model(name):
@@ -165,9 +169,8 @@ class ArmEnv:
     max_steps = MAX_STEPS
     OBS_LAYOUT = OBS_LAYOUT
 
-    def __init__(self, name, seed=None, image=False, action_space="joint"):
+    def __init__(self, name, seed=None, action_space="joint"):
         self.name = check_task(name)
-        self.image = bool(image)
         if action_space not in ACTION_SPACES:
             raise ValueError(f"action_space: got {action_space!r}, expected one of {sorted(ACTION_SPACES)}")
         self.action_space = action_space
@@ -202,26 +205,41 @@ class ArmEnv:
         self.t = 0
         self.success = False
         self.seed = seed
-        global HOME_QPOS
-        if HOME_QPOS is None:
-            HOME_QPOS = self._solve_home()
         self.reset(seed)
 
     # ---- helpers -------------------------------------------------------------------------
-    def _solve_home(self):
-        from dm_control.utils.inverse_kinematics import qpos_from_site_pose
-        # a bent, elbow-up start so IK lands on a sensible branch
-        q0 = np.array([0.0, 3.6, 1.0, 4.2, 1.4, 0.0])
-        self._d.qpos[self._arm_q] = q0
+    def solve_home(self):
+        """The arm joints (6,) that put the pinch site at HOME_PINCH_POS pointing down, by IK from a
+        bent, elbow-up start (so IK lands on a sensible branch); HOME_QPOS holds the result.
+        Changes the state: reset() afterwards."""
+        self._d.qpos[self._arm_q] = np.array([0.0, 3.6, 1.0, 4.2, 1.4, 0.0])
         mujoco.mj_forward(self._m, self._d)
-        r = qpos_from_site_pose(self.physics, self.pinch_site_name, target_pos=(0.0, 0.15, 0.25),
+        r = qpos_from_site_pose(self.physics, self.pinch_site_name, target_pos=HOME_PINCH_POS,
                                 target_quat=(0, 1, 0, 0), joint_names=self.arm_joint_names,
                                 max_steps=300)
-        return np.array(r.qpos[self._arm_q])
+        return self.arm_joints_of(r.qpos)
 
     def _brick_pos(self, colour):
         a = self._brick_q.get(colour)
         return None if a is None else self._d.qpos[a:a + 3]
+
+    def brick_pos(self, colour):
+        """The position (3,) of the brick of this colour, or None when the task has none."""
+        p = self._brick_pos(colour)
+        return None if p is None else p.copy()
+
+    def brick_quat(self, colour):
+        """The orientation quaternion (4,) of the brick of this colour, or None when the task has none."""
+        a = self._brick_q.get(colour)
+        return None if a is None else self._d.qpos[a + 3:a + 7].copy()
+
+    def arm_joints_of(self, qpos):
+        """The arm's six joint angles within a full qpos vector (e.g. an IK solution's)."""
+        return np.array(np.asarray(qpos)[self._arm_q])
+
+    def finger_speeds(self):
+        """The hand's finger joint speeds (one per hand actuator), e.g. to see a grasp settle."""
+        return np.abs(self._d.qvel[self._m.jnt_dofadr[self._m.actuator_trnid[self._hand_act, 0]]])
 
     def ee_pos(self):
         """The pinch-site (tool centre) position, (3,)."""
@@ -404,11 +422,11 @@ class ArmEnv:
         return self.physics.render(height=height, width=width, camera_id=cam)
 
     def image_obs(self):
-        """The 84x84 camera image as (3, 84, 84) uint8 (for image=True envs)."""
+        """The 84x84 camera image as (3, 84, 84) uint8 (what a policy with image observations sees)."""
         return np.ascontiguousarray(self.render(84, 84).transpose(2, 0, 1))
 
 
-def make_env(name, seed=None, image=False, action_space="joint"):
+def make_env(name, seed=None, action_space="joint"):
     """Build the arm task `name` (see registry.TASKS); `seed` seeds its episode stream;
     `action_space` "joint" or "ee" (see the module docstring)."""
-    return ArmEnv(name, seed=seed, image=image, action_space=action_space)
+    return ArmEnv(name, seed=seed, action_space=action_space)

@@ -93,9 +93,8 @@ class Expert:
         kind = stage[0]
         if kind == "approach":
             _, brick, yaw_extra = stage
-            b = env._brick_pos(brick).copy()
-            q = env._d.qpos[env._brick_q[brick] + 3:env._brick_q[brick] + 7]
-            yaw = brick_yaw(q) + yaw_extra
+            b = env.brick_pos(brick)
+            yaw = brick_yaw(env.brick_quat(brick)) + yaw_extra
             self._yaw = yaw
             g = b + (0, 0, GRASP_DZ)
             # carry height: clear of the target (a pedestal may be 15 cm high) and other bricks
@@ -146,7 +145,7 @@ class Expert:
         r = qpos_from_site_pose(env.physics, env.pinch_site_name, target_pos=pos,
                                 target_quat=down_quat(yaw), joint_names=env.arm_joint_names,
                                 max_steps=100)
-        return np.array(r.qpos[env._arm_q])
+        return env.arm_joints_of(r.qpos)
 
     # ---- acting --------------------------------------------------------------------------
     def act(self, env):
@@ -164,8 +163,7 @@ class Expert:
                     self._next_stage(env)
             elif s[0] == "grip" and s[1] > 0:
                 # closing: done once the fingers have stopped (holding the brick)
-                fv = np.abs(env._d.qvel[env._m.jnt_dofadr[env._m.actuator_trnid[env._hand_act, 0]]])
-                if (self._k >= 6 and np.max(fv) < 0.05) or self._k >= s[2]:
+                if (self._k >= 6 and np.max(env.finger_speeds()) < 0.05) or self._k >= s[2]:
                     self._next_stage(env)
             elif s[0] in ("grip", "hold"):
                 if self._k >= s[-1]:

@@ -7,7 +7,6 @@ hang-high): here cube-red, place-low, reach and stack pretrain; cube-blue and pl
 out for adaptation.  Every task is identifiable from its observation alone (which bricks are
 present, the target's position and height, the target's colour feature): see `fdp_lite.envs.arm`.
 """
-import json
 from collections import namedtuple
 
 TaskSpec = namedtuple("TaskSpec", ["name", "split", "description"])
@@ -42,26 +41,3 @@ def check_task(name):
     if name not in TASKS:
         raise ValueError(f"task: got {name!r}, expected one of: {', '.join(TASKS)}")
     return name
-
-
-def task_table():
-    """One dict per task: name, split, description, obs_dim, action_dim."""
-    from .arm import OBS_DIM, ACTION_DIM
-    return [dict(name=t.name, split=t.split, description=t.description,
-                 obs_dim=OBS_DIM, action_dim=ACTION_DIM) for t in TASKS.values()]
-
-
-def tasks_command(args):
-    """`python -m fdp_lite tasks [--json]`: each task with its split and sizes."""
-    rows = task_table()
-    if getattr(args, "json", False):
-        from .arm import OBS_LAYOUT, CONTROL_DT, MAX_STEPS
-        print(json.dumps(dict(tasks=rows,
-                              splits={s: task_names(s) for s in SPLITS},
-                              obs_layout={k: [v.start, v.stop] for k, v in OBS_LAYOUT.items()},
-                              control_dt=CONTROL_DT, max_steps=MAX_STEPS), indent=2))
-    else:
-        for r in rows:
-            print(f"{r['name']:<12} {r['split']:<9} obs {r['obs_dim']:>3}  action {r['action_dim']}  "
-                  f"{r['description']}")
-    return 0

@@ -51,10 +51,10 @@ class MoEResMLP(nn.Module):
         self.balance_loss = torch.zeros(())
         self.last_gates = []  # (B, E) sparse gates of each block, from the last forward
 
-    def route(self, probs):
-        """Sparse gates (B, E): top-k (or, while training with sampling, k drawn from probs)."""
+    def route(self, probs, generator=None):
+        """Sparse gates (B, E): top-k (or, while training with sampling, k drawn from probs with `generator`)."""
         if self.training and self.sample_in_training:
-            idx = torch.multinomial(probs, self.top_k)
+            idx = torch.multinomial(probs, self.top_k, generator=generator)
         else:
             idx = probs.topk(self.top_k, dim=-1).indices
         chosen = torch.zeros_like(probs).scatter(-1, idx, 1.0)
@@ -64,7 +64,7 @@ class MoEResMLP(nn.Module):
         frac = chosen.mean(0) / self.top_k
         return gates, self.num_experts * (probs.mean(0) * frac).sum()
 
-    def forward(self, x, t, cond=None):
+    def forward(self, x, t, cond=None, generator=None):
         t = as_steps(t, x.shape[0], x.device)
         c = self.step(t)[0]
         if cond is not None and cond.shape[-1] > 0:
@@ -73,7 +73,7 @@ class MoEResMLP(nn.Module):
         h = self.inp(x)[0]
         balance, self.last_gates = 0.0, []
         for fc1, fc2, film, gate in zip(self.fc1, self.fc2, self.film, self.gates):
-            gates, bal = self.route(gate(gate_in))
+            gates, bal = self.route(gate(gate_in), generator)
             balance, _ = balance + bal, self.last_gates.append(gates.detach())
             scale, shift = film(c)[0].chunk(2, dim=-1)
             z = fc1(mish(F.layer_norm(h, h.shape[-1:])))  # (E, B, width): every expert

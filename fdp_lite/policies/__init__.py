@@ -6,15 +6,15 @@ from .fdp import FactorizedDiffusionPolicy, Router  # noqa: F401
 from .moe import MoDEPolicy, SDPPolicy
 
 POLICIES = {"dp": DiffusionPolicy, "fdp": FactorizedDiffusionPolicy, "sdp": SDPPolicy, "mode": MoDEPolicy}
-DEFAULT_BALANCE = {"mode": 0.01}  # MoDE's load-balancing weight from scratch
+DEFAULT_BALANCE = {"mode": 0.01}  # MoDE's load-balancing weight from scratch; every other kind: 0
 
 
 def make_policy(kind, config):
     """A policy of this kind ('dp', 'fdp', 'sdp', 'mode') from a PolicyConfig."""
     if kind not in POLICIES:
         raise ValueError(f"kind: got {kind!r}, expected one of {sorted(POLICIES)}")
-    if kind in DEFAULT_BALANCE and config.balance_weight == 0.0:
-        config = config.replace(balance_weight=DEFAULT_BALANCE[kind])
+    if config.balance_weight is None:
+        config = config.replace(balance_weight=DEFAULT_BALANCE.get(kind, 0.0))
     return POLICIES[kind](config)
 
 

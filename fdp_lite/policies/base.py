@@ -104,10 +104,10 @@ class Policy(nn.Module):
         return torch.cat([state, encoded], dim=-1)
 
     # -- denoiser plumbing ------------------------------------------------------------
-    def make_denoiser(self, members=None, width=None):
+    def make_denoiser(self, members=None):
         c = self.config
         if c.net == "mlp":
-            return FiLMResMLP(c.horizon * c.action_dim, self.cond_dim, width or c.width, c.depth, c.step_dim, members)
+            return FiLMResMLP(c.horizon * c.action_dim, self.cond_dim, c.width, c.depth, c.step_dim, members)
         return ConditionalUnet1D(c.action_dim, self.cond_dim, c.unet_dims, c.kernel, c.step_dim, members)
 
     def run_denoiser(self, net, x, t, cond):
@@ -117,9 +117,14 @@ class Policy(nn.Module):
         y = net(x.flatten(-2), t, cond)
         return y.unflatten(-1, (self.config.horizon, self.config.action_dim))
 
-    def output_fn(self, cond, training=False, **options):
+    def output_fn(self, cond, **options):
         """(x_t, t) -> the denoiser's output (ε or x0, as config.prediction says) for features `cond`."""
         raise NotImplementedError
+
+    def loss_output(self, x_t, t, cond, generator=None):
+        """The denoiser's output in the training loss: what sampling uses, unless a policy draws
+        randomness in training (MoDE's sampled routing), from `generator`."""
+        return self.output_fn(cond)(x_t, t)
 
     def eps_fn(self, cond, **options):
         """(x_t, t) -> ε, the noise estimate the samplers take (from an x0 prediction if need be)."""
@@ -173,7 +178,7 @@ class Policy(nn.Module):
         noise = torch.randn(x0.shape, generator=generator, device=x0.device)
         t = torch.randint(0, self.schedule.num_train_steps, (x0.shape[0],), generator=generator, device=x0.device)
         cond = self.features(obs, batch.get("image"), "batch['image']")
-        out = self.output_fn(cond, training=True)(self.schedule.q_sample(x0, t, noise), t)
+        out = self.loss_output(self.schedule.q_sample(x0, t, noise), t, cond, generator)
         return F.mse_loss(out, noise if self.config.prediction == "epsilon" else x0) + self.aux_loss()
 
     @torch.no_grad()

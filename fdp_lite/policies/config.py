@@ -41,7 +41,7 @@ class PolicyConfig:
     # MoE baselines (SDP-style, MoDE-style)
     num_experts: int = 4
     top_k: int = 2
-    balance_weight: float = 0.0  # 0.01 for MoDE by default (see make_policy)
+    balance_weight: float = None  # MoE load balancing; None: the kind's default (MoDE 0.01, others 0); 0: off
     # image observations (optional): () = off; (3, 84, 84) = an RGB camera image per step, encoded
     # by a small CNN (nets.vision.ImageEncoder) to image_features and appended to the joints
     image_shape: tuple = ()
@@ -89,12 +89,12 @@ class PolicyConfig:
                 or min(self.image_shape[1:]) < 16):
             raise ValueError(f"image_shape: got {self.image_shape!r}, expected () (no images) or (C, H, W) "
                              f"of positive integers with H, W >= 16, e.g. (3, 84, 84)")
+        if self.balance_weight is not None and (isinstance(self.balance_weight, bool) or
+                                                not isinstance(self.balance_weight, (int, float)) or self.balance_weight < 0):
+            raise ValueError(f"balance_weight: got {self.balance_weight!r}, expected None (the policy kind's default) "
+                             f"or a number >= 0")
         if not 1 <= self.top_k <= self.num_experts:
             raise ValueError(f"top_k: got {self.top_k}, expected 1 <= top_k <= num_experts={self.num_experts}")
-
-    @property
-    def uses_images(self):
-        return bool(self.image_shape)
 
     def to_dict(self):
         return asdict(self)

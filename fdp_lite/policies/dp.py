@@ -9,5 +9,5 @@ class DiffusionPolicy(Policy):
         super().__init__(config)
         self.denoiser = self.make_denoiser()
 
-    def output_fn(self, cond, training=False, **options):
+    def output_fn(self, cond):
         return lambda x, t: self.run_denoiser(self.denoiser, x, t, cond)

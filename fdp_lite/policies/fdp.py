@@ -85,7 +85,7 @@ class FactorizedDiffusionPolicy(Policy):
             raise ValueError(f"weights: got shape {tuple(w.shape)}, expected (B={cond.shape[0]}, K={self.num_components})")
         return w
 
-    def eps_fn(self, cond, mask=None, component=None, weights=None, training=False):
+    def eps_fn(self, cond, mask=None, component=None, weights=None):
         """The composed ε = Σ_i w_i ε_i; weights are computed once per chunk (the router sees
         detached features).
 
@@ -97,7 +97,7 @@ class FactorizedDiffusionPolicy(Policy):
             return lambda x, t: self.component_eps(x, t, cond)[component]
         return lambda x, t: torch.einsum("bk,kb...->b...", w, self.component_eps(x, t, cond))
 
-    def output_fn(self, cond, mask=None, component=None, weights=None, training=False):
+    def output_fn(self, cond, mask=None, component=None, weights=None):
         """The composed prediction in the config's space: Σ_i w_i ε_i, or the x0 that this ε
         implies, Σ_i w_i x0_i + (1 − Σ_i w_i) x_t / √ᾱ_t (the second term vanishes when the
         weights sum to 1). The training loss uses it."""

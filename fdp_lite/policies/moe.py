@@ -17,14 +17,18 @@ class MoEPolicy(Policy):
         self.denoiser = MoEResMLP(c.horizon * c.action_dim, self.cond_dim, c.width, c.depth, c.step_dim,
                                   c.num_experts, c.top_k, self.route_on, sample_in_training=mode, renormalize=mode)
 
-    def output_fn(self, cond, training=False, **options):
+    def output_fn(self, cond):
         return lambda x, t: self.run_denoiser(self.denoiser, x, t, cond)
+
+    def loss_output(self, x_t, t, cond, generator=None):
+        y = self.denoiser(x_t.flatten(-2), t, cond, generator=generator)  # MoDE samples its routes from `generator`
+        return y.unflatten(-1, (self.config.horizon, self.config.action_dim))
 
     def aux_loss(self):
         # take the live term and leave a detached copy: a module holding graph tensors can't be deep-copied
         loss, self.denoiser.balance_loss = self.denoiser.balance_loss, self.denoiser.balance_loss.detach()
         w = self.config.balance_weight
-        return w * loss if w > 0 else 0.0
+        return w * loss if w else 0.0
 
 
 class SDPPolicy(MoEPolicy):

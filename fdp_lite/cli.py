@@ -1,0 +1,246 @@
+"""Command line: python -m fdp_lite {course, bench, tasks, collect, eval, render, train, reproduce}.
+
+The face of the library: every subcommand's arguments are parsed and typed here, and each
+command calls the library function that does the work, then prints its result (a table, or
+JSON with --json). A ValueError from the library becomes a usage error (exit code 2) naming the
+bad argument. Commands that need the arm tasks (dm_control) or the pictures (rerun, meshcat)
+import them when they run, so `--help` and the light commands start fast.
+"""
+import argparse
+import json
+import sys
+
+from .budget import BUDGETS, DEFAULT
+from .report import table
+
+POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
+EXPERIMENTS = ("arm-multitask", "arm-recipe")
+RESULTS = {"arm-multitask": "data/results/arm_multitask.json", "arm-recipe": "data/results/arm_recipe.json"}
+
+
+# -- argument types: a bad value is a usage error naming the flag ---------------------------------
+def at_least(low):
+    """An argparse type: an integer >= low ("--flag: got 0, expected >= 1")."""
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"got {text!r}, expected an integer >= {low}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"got {value}, expected >= {low}")
+        return value
+    return parse
+
+
+def task_list(text):
+    """An argparse type: comma-separated arm task names, each a known one."""
+    from .envs.registry import check_task
+
+    names = [t.strip() for t in str(text).split(",") if t.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected comma-separated task names")
+    try:
+        return [check_task(t) for t in names]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="python -m fdp_lite", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("course", help="execute every notebook in order into build/notebooks/")
+    p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
+    p.add_argument("--only", help="notebook prefixes, comma-separated (e.g. 02 or 01,03)")
+    p.add_argument("--dir", default=None, help="folder of notebooks (default: the course's notebooks/)")
+    p.add_argument("--inline-plots", action="store_true",
+                   help="embed rerun viewers in the executed notebooks (~23 MB each); default: .rrd files only")
+    p = sub.add_parser("bench", help="performance figures, measured side by side")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--repeats", type=at_least(1), default=30)
+    p.add_argument("--width", type=at_least(8), default=None, help="component width (default 256)")
+    p.add_argument("--no-arm", action="store_true", help="skip the arm-task evaluation entry (about 20 s)")
+    p = sub.add_parser("tasks", help="list the arm tasks with their split and sizes")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("collect", help="record scripted-expert demonstrations of one task")
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=at_least(1), required=True)
+    p.add_argument("--seed", type=at_least(0), default=0)
+    p.add_argument("--out", required=True, help="demonstration file to write (.npz)")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("eval", help="success rates of a checkpoint (or 'expert') on arm tasks, batched")
+    p.add_argument("--checkpoint", required=True, help="a policy checkpoint, or 'expert' for the scripted experts")
+    p.add_argument("--tasks", required=True, type=task_list, help="comma-separated task names")
+    p.add_argument("--episodes", type=at_least(1), default=40)
+    p.add_argument("--seed", type=at_least(0), default=1000)
+    p.add_argument("--video", default=None, help="write an mp4 of the first episodes to this folder")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("render", help="a meshcat replay of one expert episode (or, with --checkpoint and "
+                       "--components, of each FDP component), as offline HTML")
+    p.add_argument("--task", required=True)
+    p.add_argument("--seed", type=at_least(0), default=0)
+    p.add_argument("--out", required=True, help="the .html file to write")
+    p.add_argument("--checkpoint", default=None, help="an FDP checkpoint (with --components)")
+    p.add_argument("--components", action="store_true",
+                   help="each component's sampled chunk (<out>) and rollout (<out stem>_rollouts.html), and the "
+                   "composition's; needs --checkpoint")
+    p = sub.add_parser("train", help="train one policy on arm-task demonstrations")
+    p.add_argument("--suite", default="arm", choices=("arm",))
+    p.add_argument("--tasks", required=True, type=task_list, help="comma-separated task names")
+    p.add_argument("--policy", required=True, choices=POLICY_KINDS)
+    p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
+    p.add_argument("--seed", type=at_least(0), default=0)
+    p.add_argument("--out", default=None, help="checkpoint path (default build/checkpoints/arm_<policy>_s<seed>.pt)")
+    p.add_argument("--demos", default=None, help="folder of <task>.npz demonstrations (default: collect into build/demos)")
+    p.add_argument("--threads", type=at_least(1), default=1,
+                   help="torch CPU threads (small networks: 1 is fastest and steady)")
+    p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
+    p.add_argument("experiment", choices=EXPERIMENTS)
+    p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
+    p.add_argument("--seeds", type=at_least(1), default=3)
+    p.add_argument("--out", default=None, help="the results JSON (default data/results/arm_multitask.json, "
+                                                 "or data/results/arm_recipe.json for arm-recipe)")
+    p.add_argument("--jobs", type=at_least(1), default=2, help="(policy, seed) jobs run at once, one CPU thread each")
+    p.add_argument("--threads", type=at_least(1), default=1,
+                   help="torch CPU threads (small networks: 1 is fastest and steady)")
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (ValueError, FileNotFoundError) as e:
+        parser.error(str(e))
+
+
+# -- the commands: each takes the parsed arguments and returns an exit code -----------------------
+def course_command(args):
+    from .course import NOTEBOOKS, run_course  # nbclient, nbformat: only for this command
+
+    records = run_course(args.budget, args.only, args.inline_plots, args.dir or NOTEBOOKS)
+    return 0 if all(r["status"] == "ok" for r in records) else 1
+
+
+def bench_command(args):
+    from . import bench
+
+    result = bench.run(repeats=args.repeats, width=args.width, arm=not args.no_arm)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for section in ("inference_ms_per_chunk", "denoiser_call_us_batch_1", "train_step_ms_batch_256", "ratios",
+                        "targets"):
+            print(f"{section}: {json.dumps(result[section])}")
+    return 0
+
+
+def tasks_command(args):
+    """Each arm task with its split and sizes."""
+    from .envs import ACTION_DIM, OBS_DIM, OBS_LAYOUT, TASKS, arm, registry  # dm_control
+
+    rows = [dict(name=t.name, split=t.split, description=t.description, obs_dim=OBS_DIM, action_dim=ACTION_DIM)
+            for t in TASKS.values()]
+    if args.json:
+        print(json.dumps(dict(tasks=rows, splits={s: registry.task_names(s) for s in registry.SPLITS},
+                              obs_layout={k: [v.start, v.stop] for k, v in OBS_LAYOUT.items()},
+                              control_dt=arm.CONTROL_DT, max_steps=arm.MAX_STEPS), indent=2))
+    else:
+        for r in rows:
+            print(f"{r['name']:<12} {r['split']:<9} obs {r['obs_dim']:>3}  action {r['action_dim']}  "
+                  f"{r['description']}")
+    return 0
+
+
+def collect_command(args):
+    """Record expert demonstrations of one task into a .npz file."""
+    from .data.collection import collect  # dm_control
+
+    try:
+        summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
+    except RuntimeError as e:  # the expert never succeeded: nothing written
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    summary.pop("demos")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        table([{"task": summary["task"], "tried": summary["episodes_tried"], "successes": summary["successes"],
+                "expert success": f"{summary['expert_success_rate']:.1%}", "transitions": summary["transitions"],
+                "modes": " ".join(f"{k}:{v}" for k, v in summary["modes"].items()), "seconds": summary["seconds"]}],
+              title=f"demonstrations written to {summary['out']}")
+    return 0
+
+
+def eval_command(args):
+    """Success rates of a checkpoint (or the experts) on arm tasks, with 95% intervals."""
+    import numpy as np
+
+    from .evaluate import evaluate, load_agent  # dm_control
+
+    agent = load_agent(args.checkpoint)
+    results = [evaluate(agent, t, args.episodes, args.seed, video_dir=args.video, progress=not args.json)
+               for t in args.tasks]
+    if args.json:
+        print(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed,
+                          "results": [{k: r[k] for k in ("task", "episodes", "successes", "success_rate", "ci95",
+                                                         "episode_lengths", "seconds", "videos")} for r in results]},
+                         indent=2))
+        return 0
+    table([{"task": r["task"], "episodes": r["episodes"], "successes": r["successes"],
+            "success": f"{r['success_rate']:.1%}", "95% CI": f"[{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}]",
+            "mean length": round(float(np.mean(r["episode_lengths"])), 1), "seconds": r["seconds"]}
+           for r in results], title=f"success of {args.checkpoint} (seeds {args.seed}..{args.seed + args.episodes - 1})")
+    for r in results:
+        for v in r["videos"]:
+            print(f"video: {v}")
+    return 0
+
+
+def render_command(args):
+    from .viz.commands import render_command as render  # meshcat, mujoco
+
+    return render(args)
+
+
+def train_command(args):
+    """Train one policy on arm-task demonstrations; prints its log's summary as JSON."""
+    import numpy as np
+    import torch
+
+    from .experiments import train_arm  # dm_control
+
+    torch.set_num_threads(args.threads)
+    log = train_arm(args.tasks, args.policy, args.budget, args.seed, args.out, args.demos)
+    last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
+    print(json.dumps({k: log[k] for k in ("policy", "tasks", "params", "steps", "train_seconds", "checkpoint")}
+                     | {"final_loss": float(np.mean(log["loss"][-50:])), "final_val_mse": last}, indent=1))
+    return 0
+
+
+def reproduce_command(args):
+    """One of the paper's experiments, resumable; prints the table's summary."""
+    import torch
+
+    from .experiments import reproduce_arm_multitask, reproduce_arm_recipe  # dm_control
+
+    torch.set_num_threads(args.threads)
+    command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
+    out = args.out or RESULTS[args.experiment]
+    if args.experiment == "arm-recipe":
+        result = reproduce_arm_recipe(args.budget, out, args.jobs, command=command)
+        for name in result["ranking"]:
+            r = result["rows"][name]
+            print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
+                  f"train {r['train_seconds']} s")
+        return 0
+    result = reproduce_arm_multitask(args.budget, args.seeds, out, jobs_at_once=args.jobs, command=command)
+    for kind, row in result["policies"].items():
+        if row["per_seed"]:
+            print(f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "
+                  + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in row["tasks"].items()))
+    return 0
+
+
+COMMANDS = {"course": course_command, "bench": bench_command, "tasks": tasks_command, "collect": collect_command,
+            "eval": eval_command, "render": render_command, "train": train_command, "reproduce": reproduce_command}
