@@ -90,7 +90,8 @@ def build_parser():
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seed", type=at_least(0), default=0)
     p.add_argument("--out", default=None, help="checkpoint path (default build/checkpoints/arm_<policy>_s<seed>.pt)")
-    p.add_argument("--demos", default=None, help="folder of <task>.npz demonstrations (default: collect into build/demos)")
+    p.add_argument("--demos", default=None,
+                   help="folder of <task>.npz demonstrations (default: collect into build/demos)")
     p.add_argument("--threads", type=at_least(1), default=1,
                    help="torch CPU threads (small networks: 1 is fastest and steady)")
     p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
@@ -190,7 +191,8 @@ def eval_command(args):
     table([{"task": r["task"], "episodes": r["episodes"], "successes": r["successes"],
             "success": f"{r['success_rate']:.1%}", "95% CI": f"[{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}]",
             "mean length": round(float(np.mean(r["episode_lengths"])), 1), "seconds": r["seconds"]}
-           for r in results], title=f"success of {args.checkpoint} (seeds {args.seed}..{args.seed + args.episodes - 1})")
+           for r in results],
+          title=f"success of {args.checkpoint} (seeds {args.seed}..{args.seed + args.episodes - 1})")
     for r in results:
         for v in r["videos"]:
             print(f"video: {v}")

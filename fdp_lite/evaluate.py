@@ -85,7 +85,8 @@ class PolicyAgent:
         obs = torch.as_tensor(np.stack([np.stack(self.history[i]) for i in live]), device=self.policy.device)
         extra = {}  # the image history only for image policies: other predict_action signatures stay as they are
         if self.image_shape:
-            extra["image"] = torch.as_tensor(np.stack([np.stack(self.images[i]) for i in live]), device=self.policy.device)
+            extra["image"] = torch.as_tensor(np.stack([np.stack(self.images[i]) for i in live]),
+                                             device=self.policy.device)
         with torch.no_grad():
             actions = self.policy.predict_action(obs, generator=self.generator, **extra, **self.options)
         return actions.cpu().numpy()
@@ -226,7 +227,8 @@ def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episo
     return {"task": task, "episodes": n, "successes": k, "success_rate": k / n, "ci95": (low, high),
             "episode_lengths": [lengths[i] for i in ids], "success": [success[i] for i in ids],
             "seeds": [seed + i for i in ids], "seconds": round(time.perf_counter() - start, 3),
-            "policy_calls": policy_calls, "agent_seconds": round(plan_seconds, 3), "videos": [str(v) for v in videos if v]}
+            "policy_calls": policy_calls, "agent_seconds": round(plan_seconds, 3),
+            "videos": [str(v) for v in videos if v]}
 
 
 class _Video:

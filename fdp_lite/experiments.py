@@ -26,14 +26,15 @@ from .data.collection import collect
 from .envs import ACTION_SPACES, OBS_LAYOUT, TASKS, check_task, task_names
 from .evaluate import evaluate, wilson_interval
 from .normalizer import fit_normalizer
-from .paths import REPO, build_dir, write_json_atomic
+from .paths import REPO, build_dir, repo_relative, write_json_atomic
 from .policies import POLICIES, PolicyConfig, make_policy, match_params
 from .train import fit
 
 # Why the course settings (ARM_BUDGET["course"] in fdp_lite.budget): chosen on validation seeds
 # (env seeds 50000..) and held-out demonstrations by `reproduce arm-recipe`
-# (data/results/arm_recipe.json; DP, one seed, 20 episodes per task). From the base row (x0 prediction, relative end-effector targets, 200 demos, 4000 steps
-# of batch 256: 66%), undoing x0 prediction cost the most (epsilon: 22%), then absolute actions
+# (data/results/arm_recipe.json; DP, one seed, 20 episodes per task). From the base row (x0
+# prediction, relative end-effector targets, 200 demos, 4000 steps of batch 256: 66%), undoing x0
+# prediction cost the most (epsilon: 22%), then absolute actions
 # (absolute joint targets 42%, absolute end-effector targets 44%) and uniform window sampling (60%,
 # reach 30%); 500 demos did not help at that step count (68%), 50 hurt (58%); DDPM-100 instead of
 # DDIM-10 and a binary gripper did not help (59%, 65%); training longer helped the most (2000 /
@@ -74,7 +75,8 @@ def recipe_config(recipe, obs_dim):
     if r["action"] == "joint_rel":
         rel = tuple(range(OBS_LAYOUT["arm_qpos"].start, OBS_LAYOUT["arm_qpos"].stop)) + (-1,)
     elif r["action"] == "ee_rel":
-        rel = tuple(range(OBS_LAYOUT["pinch_pos"].start, OBS_LAYOUT["pinch_pos"].stop)) + (OBS_LAYOUT["hand_yaw"].start, -1)
+        rel = (tuple(range(OBS_LAYOUT["pinch_pos"].start, OBS_LAYOUT["pinch_pos"].stop))
+               + (OBS_LAYOUT["hand_yaw"].start, -1))
     elif r["action"] in ("joint_abs", "ee_abs"):
         rel = ()
     else:
@@ -214,8 +216,9 @@ def _job(args):
     torch.set_num_threads(1)
     log = train_arm(tasks, kind, budget, seed, ckpt, progress=False, recipe=recipe)
     policy = load_checkpoint(ckpt, kind=kind)
-    res = {"seed": seed, "train_seconds": log["train_seconds"], "checkpoint": _rel(ckpt), "params": log["params"],
-           "width": log["config"]["width"], "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None}
+    res = {"seed": seed, "train_seconds": log["train_seconds"], "checkpoint": repo_relative(ckpt),
+           "params": log["params"], "width": log["config"]["width"],
+           "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None}
     for name, options in samplers.items():
         res[name] = evaluate_tasks(policy, tasks, episodes, eval_seed, options)
     return res
@@ -329,12 +332,13 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 1")
     tasks = task_names("pretrain")
     out = Path(out) if out else build_dir("results") / "arm_multitask.json"
-    ckpt_dir = out.parent.parent / "checkpoints" / "arm_multitask" if out.parent.name == "results" else out.parent
+    ckpt_dir = checkpoint_dir(out)
     table = _load_table(out, "arm-multitask", budget) or {}
     old = table.get("policies", {})
     table.update({"experiment_id": "arm-multitask",
                   "experiment": "arm-multitask: one policy for the 4 pretraining arm tasks, no task id",
-                  "command": command or f"python -m fdp_lite reproduce arm-multitask --budget {budget} --seeds {seeds} --out {out}",
+                  "command": command or (f"python -m fdp_lite reproduce arm-multitask --budget {budget} "
+                                         f"--seeds {seeds} --out {out}"),
                   "budget": budget, "budget_settings": b, "policy_settings": ARM_POLICY, "recipe": ARM_RECIPE,
                   "recipe_reason": ARM_RECIPE_REASON, "tasks": tasks,
                   "eval_seeds": f"env seeds {EVAL_SEED} + 1000 * seed .. + {b['eval_episodes'] - 1} per task",
@@ -376,6 +380,22 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
     return table
 
 
+def checkpoint_dir(out):
+    """Where `reproduce arm-multitask` keeps the checkpoints of the table it writes to `out`:
+    <root>/checkpoints/arm_multitask/ for a table in <root>/results/, else the table's folder."""
+    out = Path(out)
+    return out.parent.parent / "checkpoints" / "arm_multitask" if out.parent.name == "results" else out.parent
+
+
+def results_checkpoint(results_file, kind, seed=0):
+    """The checkpoint of (kind, seed) of an arm-multitask results file: the one its row names
+    (a repository-relative path), else the one in its `checkpoint_dir`; None when neither exists."""
+    table = json.loads(Path(results_file).read_text())
+    rows = [r for r in table["policies"].get(kind, {}).get("per_seed", []) if r["seed"] == seed]
+    candidates = [REPO / r["checkpoint"] for r in rows[:1]] + [checkpoint_dir(results_file) / f"{kind}_s{seed}.pt"]
+    return next((p for p in candidates if p.exists()), None)
+
+
 def _finish(table):
     done = [{r["seed"] for r in row["per_seed"]} for row in table["policies"].values()]
     table["seeds_run"] = sorted(set.intersection(*done)) if done else []
@@ -391,7 +411,8 @@ def _summarize(row, tasks):
         s = sum(r["tasks"][task]["successes"] for r in row["per_seed"])
         n = sum(r["tasks"][task]["episodes"] for r in row["per_seed"])
         row["tasks"][task] = {"success_rate": s / n, "ci95_pooled": [round(x, 3) for x in wilson_interval(s, n)],
-                              "mean_over_seeds": float(np.mean([r["tasks"][task]["success_rate"] for r in row["per_seed"]]))}
+                              "mean_over_seeds": float(np.mean([r["tasks"][task]["success_rate"]
+                                                                for r in row["per_seed"]]))}
     row["mean_success"] = float(np.mean([r["mean_success"] for r in row["per_seed"]]))
     row["train_seconds_mean"] = float(np.mean([r["train_seconds"] for r in row["per_seed"]]))
     row["train_seconds_max"] = float(np.max([r["train_seconds"] for r in row["per_seed"]]))
@@ -468,7 +489,8 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
             continue
         jobs[name] = (kind, 0, budget, ckpt, train_recipe, tasks, VAL_SEED, episodes, samplers)
     if progress:
-        print(f"skipping {len(skipped)} rows already done: {', '.join(skipped) or 'none'}; {len(jobs)} to run", flush=True)
+        print(f"skipping {len(skipped)} rows already done: {', '.join(skipped) or 'none'}; {len(jobs)} to run",
+              flush=True)
 
     def on_result(name, res):
         recipe = {**study["base"], **study["rows"][name], **scale}
@@ -477,7 +499,8 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
         table["rows"][name] = {"change": study["rows"][name], "recipe": recipe, **res}
         for k, v in extra.items():
             table["rows"][k] = {"change": study["eval_only"][k], "recipe": recipe, "eval_only_of": name,
-                                **{f: res[f] for f in ("train_seconds", "checkpoint", "params", "width", "final_val_mse")}, **v}
+                                **{f: res[f] for f in ("train_seconds", "checkpoint", "params", "width",
+                                                       "final_val_mse")}, **v}
         table["ranking"] = sorted(table["rows"], key=lambda k: -table["rows"][k]["mean_success"])
 
     run_jobs(jobs, table, out, str, on_result, jobs_at_once, progress)
@@ -485,12 +508,6 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
     table["ranking"] = sorted(table["rows"], key=lambda k: -table["rows"][k]["mean_success"])
     write_json_atomic(out, table)
     return table
-
-
-def _rel(path):
-    """A path as the repository sees it (relative when inside it), for the results files."""
-    path = Path(path).resolve()
-    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
 
 
 def _slug(name):

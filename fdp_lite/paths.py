@@ -32,3 +32,9 @@ def replace_atomically(path, write):
 def write_json_atomic(path, obj, indent=1):
     """Write `obj` as JSON to `path` atomically (temp file + rename)."""
     return replace_atomically(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=indent)))
+
+
+def repo_relative(path):
+    """`path` as the repository sees it: relative to the repository root when inside it, else as given."""
+    path = Path(path).resolve()
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)

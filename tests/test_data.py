@@ -167,7 +167,8 @@ def test_collect_writes_only_successful_episodes(tmp_path, capsys):
 
 
 def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
-    from fdp_lite.exercises import ExerciseError, data as ex
+    from fdp_lite.exercises import ExerciseError
+    from fdp_lite.exercises import data as ex
 
     assert ex.check_window_episode(data.window_episode)
 

@@ -55,7 +55,8 @@ def test_full_chain_is_seeded_and_bounded():
     sched = NoiseSchedule(100)
     eps_fn = lambda x, t: 0.1 * x
     x_T = torch.randn(5, 2)
-    runs = [sched.sample(eps_fn, x_T, "ddim", 10, eta=1.0, generator=torch.Generator().manual_seed(s)) for s in (0, 0, 1)]
+    runs = [sched.sample(eps_fn, x_T, "ddim", 10, eta=1.0, generator=torch.Generator().manual_seed(s))
+            for s in (0, 0, 1)]
     assert torch.equal(runs[0], runs[1]) and not torch.equal(runs[0], runs[2])
     assert runs[0].abs().max() <= 1.0 + 1e-6  # the last step returns the clipped x0
 

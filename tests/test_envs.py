@@ -8,11 +8,19 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from fdp_lite.envs import (ACTION_DIM, OBS_DIM, OBS_LAYOUT, TASKS, check_task,  # noqa: E402
-                           make_env, make_expert, task_names)
-from fdp_lite.envs import arm  # noqa: E402
-from fdp_lite.envs.experts import MULTIMODAL  # noqa: E402
 from fdp_lite.cli import tasks_command  # noqa: E402
+from fdp_lite.envs import (  # noqa: E402
+    ACTION_DIM,
+    OBS_DIM,
+    OBS_LAYOUT,
+    TASKS,
+    arm,  # noqa: E402
+    check_task,
+    make_env,
+    make_expert,
+    task_names,
+)
+from fdp_lite.envs.experts import MULTIMODAL  # noqa: E402
 
 _ENVS = {}
 
@@ -169,11 +177,13 @@ def test_each_task_is_told_by_its_scene():
         for k in {"red", "blue", "pad", "pedestal", "marker"} - want:   # an absent object is all zeros
             assert not o[OBS_LAYOUT[k]].any() and not o[OBS_LAYOUT["rel_" + k]].any(), (name, k)
         for k in want:                                                  # hand-relative positions agree
-            np.testing.assert_allclose(o[OBS_LAYOUT["rel_" + k]], o[OBS_LAYOUT[k]][1:4] - o[OBS_LAYOUT["pinch_pos"]], atol=1e-6)
+            np.testing.assert_allclose(o[OBS_LAYOUT["rel_" + k]], o[OBS_LAYOUT[k]][1:4] - o[OBS_LAYOUT["pinch_pos"]],
+                                       atol=1e-6)
     # the pad's colour is what tells cube-red from cube-blue; the pedestal's height place-low from place-high
     assert env_of("cube-red").reset(seed=1)[OBS_LAYOUT["pad"]][4:].tolist() == [1, 0, 0]
     assert env_of("cube-blue").reset(seed=1)[OBS_LAYOUT["pad"]][4:].tolist() == [0, 0, 1]
-    assert env_of("place-high").reset(seed=1)[OBS_LAYOUT["pedestal"]][3] > env_of("place-low").reset(seed=1)[OBS_LAYOUT["pedestal"]][3] + 0.05
+    assert (env_of("place-high").reset(seed=1)[OBS_LAYOUT["pedestal"]][3]
+            > env_of("place-low").reset(seed=1)[OBS_LAYOUT["pedestal"]][3] + 0.05)
 
 
 def test_cube_yaw_features_have_no_90_degree_ambiguity():

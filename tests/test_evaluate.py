@@ -106,7 +106,8 @@ def test_eval_command_json(capsys):
 def test_checkpoint_of_the_wrong_size_is_a_clear_error(tmp_path, capsys):
     path = save_checkpoint(tmp_path / "small.pt", make_policy("dp", PolicyConfig(obs_dim=10, action_dim=7, width=16,
                                                                                  depth=1)))
-    with pytest.raises(ValueError, match=r"checkpoint: got a policy with obs_dim 10, action_dim 7, expected obs_dim 55"):
+    with pytest.raises(ValueError,
+                       match=r"checkpoint: got a policy with obs_dim 10, action_dim 7, expected obs_dim 55"):
         ev.evaluate(ev.load_agent(str(path)), "reach", episodes=1, seed=0, progress=False)
     with pytest.raises(SystemExit) as e:
         main(["eval", "--checkpoint", str(path), "--tasks", "reach", "--episodes", "1"])
@@ -126,7 +127,8 @@ def test_bad_eval_arguments_are_usage_errors(tmp_path, capsys):
 
 
 def test_truncated_checkpoint_is_a_usage_error_naming_the_file(tmp_path, capsys):
-    path = save_checkpoint(tmp_path / "cut.pt", make_policy("dp", PolicyConfig(obs_dim=55, action_dim=7, width=16, depth=1)))
+    path = save_checkpoint(tmp_path / "cut.pt", make_policy("dp", PolicyConfig(obs_dim=55, action_dim=7, width=16,
+                                                                               depth=1)))
     path.write_bytes(path.read_bytes()[:300])
     with pytest.raises(SystemExit) as e:
         main(["eval", "--checkpoint", str(path), "--tasks", "reach", "--episodes", "1"])

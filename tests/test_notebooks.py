@@ -23,7 +23,8 @@ def test_notebooks_are_committed_clean():
         nb = nbformat.read(path, as_version=4)
         code = [c for c in nb.cells if c.cell_type == "code"]
         assert not any(c.outputs or c.execution_count for c in code), f"{path.name} has outputs"
-        assert "parameters" in code[0].metadata.get("tags", []), f"{path.name}: first code cell is not tagged parameters"
+        assert "parameters" in code[0].metadata.get("tags", []), (
+            f"{path.name}: first code cell is not tagged parameters")
 
 
 def _write(directory, name, sources):

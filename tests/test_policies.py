@@ -11,7 +11,8 @@ CFG = PolicyConfig(obs_dim=5, action_dim=3, width=32, depth=2, step_dim=16, unet
 
 
 def batch(b=8, cfg=CFG):
-    return {"obs": torch.randn(b, cfg.n_obs_steps, cfg.obs_dim), "action": torch.rand(b, cfg.horizon, cfg.action_dim) * 2 - 1}
+    return {"obs": torch.randn(b, cfg.n_obs_steps, cfg.obs_dim),
+            "action": torch.rand(b, cfg.horizon, cfg.action_dim) * 2 - 1}
 
 
 @pytest.mark.parametrize("cls,kw,shape", [
@@ -230,7 +231,8 @@ def test_fdp_sample_prediction_composes_in_eps_space(mode):
             assert torch.allclose(w.sum(-1), torch.ones(8), atol=1e-5)
             assert torch.allclose(implied, torch.einsum("bk,kb...->b...", w, x0_i), atol=1e-3)
     if mode == "raw":  # and when they do not, it does not
-        assert not torch.allclose(policy.output_fn(cond)(x, 50), torch.einsum("bk,kb...->b...", w, policy.component_outputs(x, 50, cond)), atol=1e-3)
+        assert not torch.allclose(policy.output_fn(cond)(x, 50),
+                                  torch.einsum("bk,kb...->b...", w, policy.component_outputs(x, 50, cond)), atol=1e-3)
 
 
 @pytest.mark.parametrize("kind", ["dp", "fdp", "sdp", "mode"])
@@ -265,7 +267,8 @@ def test_sample_prediction_learns_a_conditional_chunk_faster_than_epsilon():
         policy = make_policy("dp", CFG.replace(prediction=pred, width=64))
         res = fit(policy, data, 300, lr=3e-3, seed=0, progress=False)
         test = data(torch.Generator().manual_seed(99))
-        errs[pred] = torch.mean((res.ema.sample(test["obs"], generator=torch.Generator().manual_seed(0)) - test["action"]) ** 2).item()
+        errs[pred] = torch.mean((res.ema.sample(test["obs"], generator=torch.Generator().manual_seed(0))
+                                 - test["action"]) ** 2).item()
     assert errs["sample"] < 0.5 * errs["epsilon"], errs
 
 
@@ -277,7 +280,8 @@ def test_relative_actions_and_binary_dims():
     action = torch.randn(4, 16, 3)
     rel = policy.relative(obs, action)
     assert torch.allclose(rel[..., 0], action[..., 0] - obs[:, -1, None, 0])
-    assert torch.allclose(rel[..., 1], action[..., 1] - obs[:, -1, None, 1]) and torch.equal(rel[..., 2], action[..., 2])
+    assert (torch.allclose(rel[..., 1], action[..., 1] - obs[:, -1, None, 1])
+            and torch.equal(rel[..., 2], action[..., 2]))
     assert policy.cond_dim == 2 * 3
     # sample() returns absolute actions: a zero-output denoiser plus a centred normalizer gives the reference
     out = policy.sample(obs, num_steps=2)

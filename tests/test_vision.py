@@ -9,7 +9,6 @@ from fdp_lite.nets import ImageEncoder
 from fdp_lite.policies import PolicyConfig, make_policy
 from fdp_lite.train import fit
 
-
 IMG = (3, 84, 84)
 CFG = PolicyConfig(obs_dim=4, action_dim=2, horizon=8, n_action_steps=4, width=64, depth=2, step_dim=16,
                    router_hidden=32, num_components=2, image_shape=IMG, image_features=32)

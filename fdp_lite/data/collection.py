@@ -65,7 +65,8 @@ def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0):
     demos = None
     if kept:
         layout = {k: [v.start, v.stop] for k, v in OBS_LAYOUT.items()}
-        meta = {"obs_layout": layout, "control_dt": float(env.control_dt), "max_steps": int(env.max_steps), "settle_steps": int(settle_steps),
+        meta = {"obs_layout": layout, "control_dt": float(env.control_dt), "max_steps": int(env.max_steps),
+                "settle_steps": int(settle_steps),
                 "collected": {k: summary[k] for k in ("task", "episodes_tried", "successes", "seed", "seconds")}}
         demos = Demos(obs=np.concatenate([e["obs"] for e in kept]), action=np.concatenate([e["action"] for e in kept]),
                       ee_pos=np.concatenate([e["ee_pos"] for e in kept]),

@@ -108,7 +108,8 @@ class Demos:
             raise IndexError(f"episode: got {i}, expected 0 <= i < {self.n_episodes}")
         a, b = self.episode_starts[i], self.episode_ends[i]
         return {"obs": self.obs[a:b], "action": self.action[a:b], "ee_pos": self.ee_pos[a:b],
-                "ee_action": self.ee_action[a:b], "task": str(self.tasks[i]), "mode": int(self.modes[i]), "seed": int(self.seeds[i])}
+                "ee_action": self.ee_action[a:b], "task": str(self.tasks[i]), "mode": int(self.modes[i]),
+                "seed": int(self.seeds[i])}
 
     def select(self, tasks):
         """Only the episodes of these tasks (a name or a list of names)."""

@@ -39,15 +39,18 @@ def check_window_episode(fn, trials=20, seed=0):
         try:
             out = fn(obs.copy(), action.copy(), To, H, Ta)
         except Exception as exc:
-            raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: {exc} ({case})") from exc
+            raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: "
+                                f"{exc} ({case})") from exc
         expect(isinstance(out, (tuple, list)) and len(out) == 2, name,
                f"expected a pair (obs windows, action windows), got {type(out).__name__}")
         got_o, got_a = (_as_array(x, w, name) for x, w in zip(out, ("obs windows", "action windows")))
         n = len(want_o)
         expect(len(got_o) == n and len(got_a) == n, name,
-               f"{case}: got {len(got_o)} obs windows and {len(got_a)} action windows, expected {n} = T - H + To + Ta - 1 "
+               f"{case}: got {len(got_o)} obs windows and {len(got_a)} action windows, "
+               f"expected {n} = T - H + To + Ta - 1 "
                f"(one per start s = -(To-1) .. T-H+Ta-1)")
-        expect(got_o.shape == want_o.shape, name, f"{case}: obs windows: got shape {got_o.shape}, expected {want_o.shape} "
+        expect(got_o.shape == want_o.shape, name,
+               f"{case}: obs windows: got shape {got_o.shape}, expected {want_o.shape} "
                "(N, To, Do): the first To steps of each window")
         expect(got_a.shape == want_a.shape, name, f"{case}: action windows: got shape {got_a.shape}, "
                f"expected {want_a.shape} (N, H, Da)")

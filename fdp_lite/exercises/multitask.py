@@ -5,10 +5,12 @@
 
 The learner draws x_T from `generator` exactly as `Policy.sample` does
 (`torch.randn((B, H, Da), generator=generator)`), computes the router weights ONCE from the
-observation features, then for every DDIM timestep composes ε = Σ_i w_i ε_i from
-`policy.component_eps` and takes `policy.schedule.ddim_step` (eta = 0), and finally maps the clean
+observation features, composes ε = Σ_i w_i ε_i from `policy.component_eps` at every DDIM
+timestep -- by running `policy.schedule.sample(eps_fn, x_T, "ddim", num_steps)` (eta = 0), or a
+hand-written loop of `policy.schedule.ddim_step` -- and finally maps the clean
 sample back to data units with the policy's normalizer and to absolute actions with
-`policy.absolute(obs, chunk)` (it adds back what relative action dims are relative to). The check compares the result with
+`policy.absolute(obs, chunk)` (it adds back what relative action dims are relative to). The check
+compares the result with
 `policy.sample(obs, sampler="ddim", num_steps=..., generator=...)` for generators seeded alike, to
 1e-5, on small random FDP policies (softmax, raw and affine routers; normalizers that are not the
 identity) and, when given, on `policy` (e.g. the notebook's trained checkpoint).
@@ -30,15 +32,16 @@ def reference_sample_ddim(policy, obs, num_steps, generator):
     x = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)  # x_T
     cond = policy.features(obs)                  # (B, To·Do) normalized observation features
     w = policy.router(cond)                      # (B, K): once per chunk
-    steps = policy.schedule.timesteps(num_steps)
-    for i, t in enumerate(steps):
-        prev_t = steps[i + 1] if i + 1 < len(steps) else -1
-        eps = torch.einsum("bk,kb...->b...", w, policy.component_eps(x, t, cond))   # Σ_i w_i ε_i
-        x = policy.schedule.ddim_step(eps, t, x, prev_t)
+
+    def eps_fn(x_t, t):                          # Σ_i w_i ε_i
+        return torch.einsum("bk,kb...->b...", w, policy.component_eps(x_t, t, cond))
+
+    x = policy.schedule.sample(eps_fn, x, "ddim", num_steps)   # the library's reverse-diffusion loop
     return policy.absolute(obs, policy.normalizer.unnormalize(x, "action"))
 
 
 # ------------------------------------------------------------------ wrong answers the hints recognise
+# (a learner may write the loop by hand: these model its usual mistakes, loop ones included)
 @torch.no_grad()
 def _variant(policy, obs, num_steps, generator, compose="weighted", steps=None, prev_last=-1, unnormalize=True,
              step="ddim", clip_first=False, absolute=True):

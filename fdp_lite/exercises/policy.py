@@ -66,7 +66,8 @@ def check_executed_actions(fn, trials=25, seed=0):
         try:
             out = fn(chunks.copy(), To, Ta, T)
         except Exception as exc:
-            raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: {exc} ({case})") from exc
+            raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: "
+                                f"{exc} ({case})") from exc
         try:
             got = out.detach().cpu().numpy() if hasattr(out, "detach") else np.asarray(out, dtype=np.float32)
         except Exception as exc:

@@ -49,7 +49,8 @@ def check_install(required=("torch", "mujoco", "dm-control", "meshcat", "rerun-s
             try:
                 __import__(modules.get(name, name))
             except Exception as exc:  # an installed package that does not import is broken
-                raise ExerciseError(f"exercise 'install': {name} {version} is installed but does not import: {exc}") from exc
+                raise ExerciseError(f"exercise 'install': {name} {version} is installed "
+                                    f"but does not import: {exc}") from exc
             if tested and not version.startswith(tested):
                 note = f"tested with {tested}"
         rows.append({"package": name, "version": version or "-", "note": note})

@@ -58,7 +58,8 @@ class ImageEncoder(nn.Module):
 
     def forward(self, images):
         if images.dim() != 4 or tuple(images.shape[1:]) != self.image_shape:
-            raise ValueError(f"image: got shape {tuple(images.shape)}, expected (N, {', '.join(map(str, self.image_shape))})")
+            raise ValueError(f"image: got shape {tuple(images.shape)}, "
+                             f"expected (N, {', '.join(map(str, self.image_shape))})")
         h = self.conv(self.scale(images))
         pooled = h.mean(dim=(-2, -1))
         return self.head(torch.cat([self.spatial_softmax(self.keypoints(h)), pooled], dim=-1))

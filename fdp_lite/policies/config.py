@@ -90,7 +90,8 @@ class PolicyConfig:
             raise ValueError(f"image_shape: got {self.image_shape!r}, expected () (no images) or (C, H, W) "
                              f"of positive integers with H, W >= 16, e.g. (3, 84, 84)")
         if self.balance_weight is not None and (isinstance(self.balance_weight, bool) or
-                                                not isinstance(self.balance_weight, (int, float)) or self.balance_weight < 0):
+                                                not isinstance(self.balance_weight, (int, float)) or
+                                                self.balance_weight < 0):
             raise ValueError(f"balance_weight: got {self.balance_weight!r}, expected None (the policy kind's default) "
                              f"or a number >= 0")
         if not 1 <= self.top_k <= self.num_experts:

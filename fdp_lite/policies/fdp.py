@@ -82,7 +82,8 @@ class FactorizedDiffusionPolicy(Policy):
             return None
         w = self.router(cond.detach(), mask) if weights is None else torch.as_tensor(weights, device=cond.device)
         if w.shape != (cond.shape[0], self.num_components):
-            raise ValueError(f"weights: got shape {tuple(w.shape)}, expected (B={cond.shape[0]}, K={self.num_components})")
+            raise ValueError(f"weights: got shape {tuple(w.shape)}, "
+                             f"expected (B={cond.shape[0]}, K={self.num_components})")
         return w
 
     def eps_fn(self, cond, mask=None, component=None, weights=None):
