@@ -200,9 +200,55 @@ def eval_command(args):
 
 
 def render_command(args):
-    from .viz.commands import render_command as render  # meshcat, mujoco
+    """The components pages with `--checkpoint PATH --components`, else one expert episode;
+    either flag without the other is an error."""
+    if args.components and args.checkpoint is None:
+        raise ValueError("--components: got no --checkpoint, expected --checkpoint PATH (an FDP checkpoint) "
+                         "with --components")
+    if args.checkpoint is not None and not args.components:
+        raise ValueError(f"--checkpoint: got {args.checkpoint!r} without --components, expected --components "
+                         "with it (render without --checkpoint replays the scripted expert)")
+    return render_components(args) if args.components else render_expert(args)
 
-    return render(args)
+
+def render_expert(args):
+    """One scripted-expert episode as a meshcat page."""
+    from .envs import check_task  # dm_control
+    from .viz.replay import check_out, record_expert, replay_html  # meshcat, mujoco
+
+    check_task(args.task)
+    out = check_out(args.out, "--out")
+    rec = record_expert(args.task, args.seed)
+    page = replay_html(rec, out)
+    legend = ", ".join(f"{k}: rgb{tuple(round(c, 2) for c in v)}" for k, v in page.colors.items())
+    print(f"{page.path}: {page.frames} frames at {page.fps} fps, {page.path.stat().st_size / 1e6:.1f} MB "
+          f"(task {args.task}, seed {args.seed}, success {rec.success}, expert mode {rec.mode}; paths {legend})")
+    return 0
+
+
+def render_components(args):
+    """The two pages of viz.components.components_html, and each rollout's success."""
+    from .checkpoint import load_checkpoint
+    from .envs import check_task  # dm_control
+    from .viz.components import components_html  # meshcat, mujoco
+    from .viz.replay import check_out
+
+    check_task(args.task)
+    out = check_out(args.out, "--out")
+    try:
+        policy = load_checkpoint(args.checkpoint)
+    except FileNotFoundError as e:
+        raise ValueError(f"--checkpoint: got {args.checkpoint!r}, expected an existing checkpoint file") from e
+    info = components_html(policy, args.task, args.seed, out)
+    chunks_page, rollouts_page = info["files"]
+    print(f"{chunks_page}: one sampled chunk's hand path per label ({len(info['labels'])} labels; task {args.task}, "
+          f"seed {args.seed}), {chunks_page.stat().st_size / 1e6:.1f} MB")
+    print(f"{rollouts_page}: the {len(info['labels'])} rollouts one after the other, {info['frames']} frames at "
+          f"{info['fps']} fps, {rollouts_page.stat().st_size / 1e6:.1f} MB")
+    for label in info["labels"]:
+        rgb = tuple(round(c, 2) for c in info["colors"][label])
+        print(f"{label}: success {info['success'][label]}, {info['steps'][label]} steps, path rgb{rgb}")
+    return 0
 
 
 def train_command(args):

@@ -15,11 +15,11 @@ LINE = re.compile(r"^(component \d+|all \(composed\)): success (\S+), (\d+) step
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory):
     """A tiny FDP and a tiny DP checkpoint (fast budget: 3 demos, 20 steps; a few seconds)."""
-    from fdp_lite.experiments import train
+    from fdp_lite.experiments import train_arm
 
     root = tmp_path_factory.mktemp("ckpt")
     for kind in ("fdp", "dp"):
-        train(f"{TASK},cube-red", kind, "fast", seed=0, out=root / f"{kind}.pt", progress=False)
+        train_arm(f"{TASK},cube-red", kind, "fast", seed=0, out=root / f"{kind}.pt", progress=False)
     return {"fdp": root / "fdp.pt", "dp": root / "dp.pt"}
 
 
@@ -168,26 +168,60 @@ def test_one_rollout_per_label_replayed_in_turn_with_its_path(policy, pages):
 
 def test_rollouts_are_receding_horizon_like_evaluate(policy, pages):
     """The recorded qpos equal a hand-written loop: To-step history, Ta actions per chunk."""
+    for label, options in (("component 1", {"component": 1}), ("all (composed)", {})):
+        np.testing.assert_allclose(pages["recordings"][label].qpos, hand_loop(policy, options, SEED, SEED, MAX_STEPS),
+                                   atol=1e-9, err_msg=label)
+
+
+def hand_loop(policy, options, seed, noise_seed, max_steps):
+    """qpos per control step of a hand-written receding-horizon episode (To-step history, Ta actions)."""
     from fdp_lite.envs.arm import make_env
 
     c = policy.config
     env = make_env(TASK, action_space=c.action_space)
-    for label, options in (("component 1", {"component": 1}), ("all (composed)", {})):
-        history = deque([env.reset(seed=SEED)] * c.n_obs_steps, maxlen=c.n_obs_steps)
-        generator = torch.Generator().manual_seed(SEED)
-        qpos, done = [env.physics.data.qpos.copy()], False
-        while not done and len(qpos) <= MAX_STEPS:
-            with torch.no_grad():
-                actions = policy.predict_action(torch.as_tensor(np.stack(history)[None]), generator=generator,
-                                                **options)[0].numpy()
-            assert len(actions) == c.n_action_steps
-            for a in actions:
-                obs, _, done, _ = env.step(a)
-                history.append(obs)
-                qpos.append(env.physics.data.qpos.copy())
-                if done or len(qpos) > MAX_STEPS:
-                    break
-        np.testing.assert_allclose(pages["recordings"][label].qpos, np.stack(qpos), atol=1e-9, err_msg=label)
+    history = deque([env.reset(seed=seed)] * c.n_obs_steps, maxlen=c.n_obs_steps)
+    generator = torch.Generator().manual_seed(noise_seed)
+    qpos, done = [env.physics.data.qpos.copy()], False
+    while not done and len(qpos) <= max_steps:
+        with torch.no_grad():
+            actions = policy.predict_action(torch.as_tensor(np.stack(history)[None]), generator=generator,
+                                            **options)[0].numpy()
+        assert len(actions) == c.n_action_steps
+        for a in actions:
+            obs, _, done, _ = env.step(a)
+            history.append(obs)
+            qpos.append(env.physics.data.qpos.copy())
+            if done or len(qpos) > max_steps:
+                break
+    return np.stack(qpos)
+
+
+def test_record_policy_is_the_receding_horizon_rollout(checkpoints, policy):
+    """replay.record_policy: any policy (here a DP and one FDP component), its own noise seed and
+    predict_action options, the same episode as the hand-written loop."""
+    from fdp_lite.checkpoint import load_checkpoint
+    from fdp_lite.viz import replay
+
+    dp = load_checkpoint(checkpoints["dp"])
+    ddim5 = {"sampler": "ddim", "num_steps": 5}
+    recs = {}
+    for name, pol, options, noise_seed in (("dp", dp, ddim5, 7), ("fdp", policy, {"component": 1}, None)):
+        rec = recs[name] = replay.record_policy(pol, TASK, seed=SEED + 1, noise_seed=noise_seed, options=options,
+                                                max_steps=MAX_STEPS)
+        assert isinstance(rec, replay.Recording) and (rec.task, rec.seed) == (TASK, SEED + 1)
+        want = hand_loop(pol, options, SEED + 1, SEED + 1 if noise_seed is None else noise_seed, MAX_STEPS)
+        np.testing.assert_allclose(rec.qpos, want, atol=1e-9, err_msg=name)
+    other = replay.record_policy(dp, TASK, seed=SEED + 1, noise_seed=8, options=ddim5, max_steps=MAX_STEPS)
+    np.testing.assert_array_equal(other.qpos[0], recs["dp"].qpos[0])  # the same reset(seed) ...
+    assert other.qpos.shape != recs["dp"].qpos.shape or not np.allclose(other.qpos, recs["dp"].qpos)  # ... other noise
+    for kwargs, message in (({"options": ["component", 0]}, r"options: got list, expected a dict"),
+                            ({"max_steps": 0}, r"max_steps: got 0, expected an integer >= 1"),
+                            ({"noise_seed": -1}, r"noise_seed: got -1, expected an integer >= 0"),
+                            ({"seed": "0"}, r"seed: got '0', expected an integer >= 0")):
+        with pytest.raises(ValueError, match=message):
+            replay.record_policy(dp, TASK, **kwargs)
+    with pytest.raises(ValueError, match=r"task: got 'nope'"):
+        replay.record_policy(dp, "nope")
 
 
 def test_render_components_command_prints_each_rollouts_success(checkpoints, policy, tmp_path, capsys):
@@ -231,8 +265,8 @@ def test_a_dp_checkpoint_is_refused_clearly(checkpoints, tmp_path, capsys):
 
 
 def test_render_argument_errors_exit_2(checkpoints, tmp_path, capsys):
+    from fdp_lite import cli
     from fdp_lite.__main__ import main
-    from fdp_lite.viz import replay
 
     out = str(tmp_path / "build" / "x.html")
     for argv, words in ((["--task", TASK, "--components", "--out", out], ["--components", "--checkpoint"]),
@@ -248,7 +282,7 @@ def test_render_argument_errors_exit_2(checkpoints, tmp_path, capsys):
         assert all(w in msg for w in words), msg
 
     class Args:  # the expert render's arguments (no --checkpoint / --components) go the old way
-        task, seed, out = "nope", 0, "build/x.html"
+        task, seed, out, checkpoint, components = "nope", 0, "build/x.html", None, False
 
     with pytest.raises(ValueError, match=r"task: got 'nope'"):
-        replay.render_command(Args)
+        cli.render_command(Args)

@@ -99,22 +99,45 @@ def test_render_rejects_bad_arguments(tmp_path, capsys):
 
     for argv, words in ((["--task", "nope", "--seed", "0", "--out", "build/x.html"], ["nope", "cube-red"]),
                         (["--task", TASK, "--seed", "-1", "--out", "build/x.html"], ["--seed", "-1"]),
-                        (["--task", TASK, "--seed", "0", "--out", str(tmp_path / "x.html")], ["--out", "build/"]),
+                        (["--task", TASK, "--seed", "0", "--out", str(tmp_path / "x.txt")], ["--out", ".html"]),
                         (["--task", TASK, "--seed", "0", "--out", "build/x.png"], ["--out", ".html"])):
         with pytest.raises(SystemExit) as err:
             main(["render", *argv])
         assert err.value.code == 2
         msg = capsys.readouterr().err
         assert all(w in msg for w in words), msg
+    from fdp_lite import cli
     from fdp_lite.viz import replay
 
     class Args:
-        task, seed, out = "nope", 0, "build/x.html"
+        task, seed, out, checkpoint, components = "nope", 0, "build/x.html", None, False
 
     with pytest.raises(ValueError, match=r"task: got 'nope'.*cube-red"):
-        replay.render_command(Args)
+        cli.render_command(Args)
     with pytest.raises(ValueError, match="recordings"):
         replay.replay_html([], "build/x.html")
+
+
+def test_render_writes_any_html_path_outside_build(tmp_path, capsys, monkeypatch):
+    """--out may be any writable .html path (here under pytest's tmp_path, no build/ in it)."""
+    from fdp_lite.__main__ import main
+    from fdp_lite.viz import replay
+
+    out = tmp_path / "pages" / "reach.html"  # its folder does not exist yet
+    assert "build" not in out.parts
+    assert main(["render", "--task", "reach", "--seed", "0", "--out", str(out)]) == 0
+    assert out.stat().st_size > 100_000 and str(out) in capsys.readouterr().out
+    monkeypatch.setenv("HOME", str(tmp_path))  # `~` is expanded
+    assert replay.check_out("~/sub/replay.html") == tmp_path / "sub" / "replay.html"
+    assert (tmp_path / "sub").is_dir()
+    with pytest.raises(ValueError, match=r"out: got '.*replay\.txt', expected a path ending in \.html"):
+        replay.check_out(tmp_path / "replay.txt")
+    (tmp_path / "folder.html").mkdir()
+    with pytest.raises(ValueError, match=r"out: got '.*folder\.html', expected a writable path \(Is a directory\)"):
+        replay.check_out(tmp_path / "folder.html")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match=r"--out: got '.*file/x\.html', expected a path whose folder can be created"):
+        replay.check_out(tmp_path / "file" / "x.html", "--out")
 
 
 # ------------------------------------------------------------------ poses against the simulation
@@ -145,11 +168,11 @@ def test_replayed_poses_match_the_simulation(build_in_tmp):
             snap = copy.copy(data)
             mujoco.mj_kinematics(model, snap)
             live[k] = (snap.geom_xpos.copy(), snap.geom_xmat.copy())
-    rec = replay.record_episode(TASK, SEED)
+    rec = replay.record_expert(TASK, SEED)
     np.testing.assert_array_equal(rec.qpos, np.stack(qpos))  # same seed, same episode
-    out = replay.replay_html(rec, build_in_tmp / "poses.html")
-    assert replay.replay_html.last["frames"] == len(qpos)
-    commands = decode_commands(out.read_text(encoding="utf-8"))
+    page = replay.replay_html(rec, build_in_tmp / "poses.html")
+    assert page.path == build_in_tmp / "poses.html" and page.frames == len(qpos)
+    commands = decode_commands(page.path.read_text(encoding="utf-8"))
     tracks, _ = animation_tracks(commands)
 
     name = {i: "/meshcat/" + scene3d.geom_name(model, i, replay.SCENE_PREFIX) for i in range(model.ngeom)}
@@ -221,7 +244,7 @@ def test_exported_page_renders_in_headless_chromium(rendered, tmp_path):
     from fdp_lite.viz import replay, scene3d
 
     vis = scene3d.viewer(reset=True)  # the same page with nothing drawn: sky, grid, axes
-    replay.set_camera(vis)
+    scene3d.set_camera(vis, replay.CAMERA_POSITION)
     empty = tmp_path / "build" / "empty.html"
     empty.parent.mkdir(parents=True, exist_ok=True)
     empty.write_text(vis.static_html(), encoding="utf-8")
@@ -241,19 +264,21 @@ def test_exported_page_renders_in_headless_chromium(rendered, tmp_path):
 def test_several_recordings_play_in_turn_with_one_path_colour_per_source(build_in_tmp):
     from fdp_lite.viz import replay
 
-    recs = [replay.record_episode("reach", s) for s in (0, 1)]
+    recs = [replay.record_expert("reach", s) for s in (0, 1)]
     assert all(r.success and r.ee_path.shape == (r.steps + 1, 3) for r in recs)
     paths = {"seed 0": recs[0].ee_path, "seed 1": recs[1].ee_path, "straight": recs[0].ee_path[[0, -1]]}
-    out = replay.replay_html(recs, build_in_tmp / "sub" / "two.html", paths=paths)
-    info = replay.replay_html.last
-    assert info["frames"] == sum(len(r.qpos) for r in recs) and info["paths"] == list(paths)
-    assert len(set(info["colors"].values())) == 3
-    lines = [c for c in decode_commands(out.read_text(encoding="utf-8"))
+    page = replay.replay_html(recs, build_in_tmp / "sub" / "two.html", paths=paths)
+    assert isinstance(page, replay.ReplayPage) and page.path == build_in_tmp / "sub" / "two.html"
+    assert page.frames == sum(len(r.qpos) for r in recs) and page.paths == list(paths)
+    assert page.fps == round(1 / recs[0].control_dt)
+    assert list(page.colors.values()) == replay.PATH_COLORS[:3]
+    assert not hasattr(replay.replay_html, "last")  # what was drawn is returned, not stored
+    lines = [c for c in decode_commands(page.path.read_text(encoding="utf-8"))
              if c.get("type") == "set_object" and c["path"].startswith("/meshcat/paths/")]
     assert sorted(c["path"] for c in lines) == ["/meshcat/paths/seed_0", "/meshcat/paths/seed_1",
                                                 "/meshcat/paths/straight"]
     with pytest.raises(ValueError, match=r"paths\['bad'\]"):
         replay.replay_html(recs, build_in_tmp / "x.html", paths={"bad": np.zeros((5, 2))})
-    other = replay.record_episode("place-low", 0)
+    other = replay.record_expert("place-low", 0)
     with pytest.raises(ValueError, match=r"recordings\[1\]"):
         replay.replay_html([recs[0], other], build_in_tmp / "x.html")

@@ -166,6 +166,39 @@ def test_mujoco_pose_frames_and_animation(vis, model_data):
         scene3d.mujoco_pose_frames(model, [np.zeros(3)])
 
 
+MOCAP_MJCF = """
+<mujoco>
+  <worldbody>
+    <geom name="floor" type="plane" size="1 1 0.1"/>
+    <body name="pad" mocap="true" pos="0 0 0.1"><geom name="pad" type="box" size="0.1 0.1 0.01"/></body>
+    <body name="ball" pos="0 0 0.5"><freejoint/><geom name="ball" type="sphere" size="0.05"/></body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_mujoco_pose_frames_pose_mocap_bodies_and_set_camera_checks_its_position(vis):
+    mujoco = pytest.importorskip("mujoco")
+    from fdp_lite.viz import scene3d
+
+    model = mujoco.MjModel.from_xml_string(MOCAP_MJCF)
+    qpos = np.tile(model.qpos0, (3, 1))
+    mocap_pos = np.array([[[0, 0, z]] for z in (0.1, 0.2, 0.3)])
+    mocap_quat = np.tile([1.0, 0, 0, 0], (3, 1, 1))
+    frames = scene3d.mujoco_pose_frames(model, qpos, prefix="m", mocap_pos=mocap_pos, mocap_quat=mocap_quat)
+    assert [sorted(f) for f in frames] == [["m/ball", "m/pad"]] * 3  # the floor is welded to the world
+    assert [round(f["m/pad"][2, 3], 6) for f in frames] == [0.1, 0.2, 0.3]
+    data = scene3d.posed_data(model, qpos[2], mocap_pos[2], mocap_quat[2])
+    np.testing.assert_allclose(scene3d.geom_pose(data, model.geom("pad").id), frames[2]["m/pad"])
+    with pytest.raises(ValueError, match="got only mocap_pos, expected both or neither"):
+        scene3d.mujoco_pose_frames(model, qpos, mocap_pos=mocap_pos)
+    with pytest.raises(ValueError, match=r"got 2 and 2 steps, expected 3 \(one per qpos\)"):
+        scene3d.mujoco_pose_frames(model, qpos, mocap_pos=mocap_pos[:2], mocap_quat=mocap_quat[:2])
+    scene3d.set_camera(vis, (0.75, -0.85, 0.6))
+    with pytest.raises(ValueError, match="position: got 2 numbers, expected 3"):
+        scene3d.set_camera(vis, (1.0, 2.0))
+
+
 # ------------------------------------------------------------------ exercise checks
 
 

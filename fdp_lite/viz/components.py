@@ -4,7 +4,7 @@
     env = make_env("cube-red", action_space=policy.config.action_space); env.reset(seed=0)
     chunks = components.component_chunks(policy, env, seed=0)  # label -> (H, Da) action chunk
     paths = components.component_paths(policy, env, chunks)     # label -> (H + 1, 3) hand path
-    recs = components.component_rollouts(policy, "cube-red", 0)  # label -> Recording
+    recs = components.component_rollouts(policy, "cube-red", 0)  # label -> Recording (replay.record_policy)
     info = components.components_html(policy, "cube-red", 0, "build/components.html")
 
 The labels are "component 0" .. "component K-1" (each component alone: `component=i`, weight 1)
@@ -17,15 +17,15 @@ PATH_COLORS[i] (replay.py's order) on every page; with K + 1 > 8 labels the colo
   <out stem>_rollouts.html  one animation playing the K + 1 closed-loop rollouts from reset(seed)
                         one after the other (in label order), with each rollout's hand path.
 
-`python -m fdp_lite render --checkpoint PATH --task NAME --components [--seed S] --out build/x.html`
-writes both pages and prints each rollout's success.
+`python -m fdp_lite render --checkpoint PATH --task NAME --components [--seed S] --out PATH.html`
+writes both pages and prints each rollout's success (fdp_lite.cli).
 """
-from collections import deque
-
 import numpy as np
 import torch
 
-from .replay import _seed, check_out, record_rollout, replay_html
+# every function here works on an arm env, so fdp_lite.envs (dm_control) is imported at once
+from ..envs import check_task, make_env
+from .replay import check_out, check_seed, record_policy, record_rollout, replay_html
 
 ALL_LABEL = "all (composed)"
 CLOSE_CAMERA = (0.45, -0.5, 0.4)  # nearer than a replay's default: a chunk's hand path spans only ~10-20 cm
@@ -46,7 +46,7 @@ def component_chunks(policy, env, seed=0):
     """
     _check_fdp(policy)
     _check_env(policy, env)
-    seed = _seed(seed)
+    seed = check_seed(seed)
     c = policy.config
     obs = torch.as_tensor(np.stack([np.asarray(env.observation(), np.float32)] * c.n_obs_steps)[None],
                           device=policy.device)
@@ -56,7 +56,7 @@ def component_chunks(policy, env, seed=0):
     policy.eval()
     chunks = {}
     for i, label in enumerate(component_labels(policy)):
-        options = {} if label == ALL_LABEL else {"component": i}
+        options = _options(i, label)
         generator = torch.Generator(device=policy.device).manual_seed(seed)
         with torch.no_grad():
             chunk = policy.sample(obs, generator=generator, **extra, **options)
@@ -78,29 +78,13 @@ def component_paths(policy, env, chunks):
 
 def component_rollouts(policy, task, seed=0, max_steps=None):
     """One closed-loop episode per label in make_env(task) from reset(seed): each component alone,
-    then the composition. Receding horizon as evaluate.PolicyAgent does it (a To-step observation
-    history, the Ta executed actions of each chunk, then a new chunk), sampling noise from a torch
-    generator seeded with `seed` for every rollout. Stops at done or after `max_steps` control
-    steps (default: the env's max_steps). Returns label -> Recording (qpos per control step,
-    hand path, success).
+    then the composition (replay.record_policy with options {"component": i}, then none: the
+    receding horizon of evaluate.PolicyAgent, noise from a torch generator seeded with `seed` for
+    every rollout). Stops at done or after `max_steps` control steps (default: the env's
+    max_steps). Returns label -> Recording (qpos per control step, hand path, success).
     """
-    from ..envs.arm import make_env
-    from ..envs.registry import check_task
-    from ..evaluate import PolicyAgent
-
-    labels = component_labels(policy)
-    check_task(task)
-    seed = _seed(seed)
-    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
-                                  or max_steps < 1):
-        raise ValueError(f"max_steps: got {max_steps!r}, expected an integer >= 1 or None")
-    env = make_env(task, seed=seed, action_space=policy.config.action_space)
-    recordings = {}
-    for i, label in enumerate(labels):
-        agent = PolicyAgent(policy, seed, options={} if label == ALL_LABEL else {"component": i})
-        agent.check(env, task)
-        recordings[label] = _rollout(env, agent, task, seed, max_steps)
-    return recordings
+    return {label: record_policy(policy, task, seed, options=_options(i, label), max_steps=max_steps)
+            for i, label in enumerate(component_labels(policy))}
 
 
 def components_html(policy, task, seed=0, out="build/components.html", max_steps=None):
@@ -112,12 +96,9 @@ def components_html(policy, task, seed=0, out="build/components.html", max_steps
     (H, Da)), rollout_paths (label -> (T + 1, 3)), colors (label -> rgb), success (label -> bool),
     steps (label -> control steps), recordings (label -> Recording), files ([<out>, rollouts page]).
     """
-    from ..envs.arm import make_env
-    from ..envs.registry import check_task
-
     labels = component_labels(policy)
     check_task(task)
-    seed = _seed(seed)
+    seed = check_seed(seed)
     out = check_out(out)
     rollouts_out = check_out(out.with_name(f"{out.stem}_rollouts.html"))
 
@@ -126,41 +107,16 @@ def components_html(policy, task, seed=0, out="build/components.html", max_steps
     chunks = component_chunks(policy, env, seed)
     paths = component_paths(policy, env, chunks)
     still = record_rollout(env, None, task=task, seed=seed, max_steps=0)  # no step: the reset state alone
-    replay_html(still, out, paths=paths, play=False, camera=CLOSE_CAMERA)
-    colors = replay_html.last["colors"]
+    chunks_page = replay_html(still, out, paths=paths, play=False, camera=CLOSE_CAMERA)
 
     recs = component_rollouts(policy, task, seed, max_steps)
     rollout_paths = {label: r.ee_path for label, r in recs.items()}
-    replay_html(list(recs.values()), rollouts_out, paths=rollout_paths)
-    assert replay_html.last["colors"] == colors  # same labels in the same order: same colours
+    rollouts_page = replay_html(list(recs.values()), rollouts_out, paths=rollout_paths)
+    assert rollouts_page.colors == chunks_page.colors  # same labels in the same order: same colours
     return {"labels": labels, "paths": paths, "chunks": chunks, "rollout_paths": rollout_paths,
-            "colors": colors, "success": {k: r.success for k, r in recs.items()},
+            "colors": chunks_page.colors, "success": {k: r.success for k, r in recs.items()},
             "steps": {k: r.steps for k, r in recs.items()}, "recordings": recs,
-            "frames": replay_html.last["frames"], "fps": replay_html.last["fps"], "files": [out, rollouts_out]}
-
-
-def components_command(args):
-    """`python -m fdp_lite render --checkpoint PATH --task NAME --components [--seed S] --out build/x.html`."""
-    from ..checkpoint import load_checkpoint
-    from ..envs.registry import check_task
-
-    check_task(args.task)
-    seed = _seed(args.seed, "--seed")
-    out = check_out(args.out, "--out")
-    try:
-        policy = load_checkpoint(args.checkpoint)
-    except FileNotFoundError as e:
-        raise ValueError(f"--checkpoint: got {args.checkpoint!r}, expected an existing checkpoint file") from e
-    info = components_html(policy, args.task, seed, out)
-    chunks_page, rollouts_page = info["files"]
-    print(f"{chunks_page}: one sampled chunk's hand path per label ({len(info['labels'])} labels; task {args.task}, "
-          f"seed {seed}), {chunks_page.stat().st_size / 1e6:.1f} MB")
-    print(f"{rollouts_page}: the {len(info['labels'])} rollouts one after the other, {info['frames']} frames at "
-          f"{info['fps']} fps, {rollouts_page.stat().st_size / 1e6:.1f} MB")
-    for label in info["labels"]:
-        rgb = tuple(round(c, 2) for c in info["colors"][label])
-        print(f"{label}: success {info['success'][label]}, {info['steps'][label]} steps, path rgb{rgb}")
-    return 0
+            "frames": rollouts_page.frames, "fps": rollouts_page.fps, "files": [out, rollouts_out]}
 
 
 # ---------------------------------------------------------------- helpers
@@ -184,31 +140,6 @@ def _check_env(policy, env):
                          f"{space!r}))")
 
 
-def _rollout(env, agent, task, seed, max_steps):
-    """One episode from env.reset(seed): a chunk from `agent` whenever the last one's actions are
-    spent, every new observation added to its history; recorded by record_rollout."""
-    agent.reset(0, env, env.reset(seed=seed))
-    queue = deque()
-
-    def act(_):
-        if not queue:
-            queue.extend(agent.plan([0], {0: env})[0])  # (Ta, Da)
-        return queue.popleft()
-
-    return record_rollout(_Observed(env, lambda obs: agent.observe(0, obs)), act, task=task, seed=seed,
-                          max_steps=max_steps)
-
-
-class _Observed:
-    """`env`, whose step() also hands each new observation to `observe`."""
-
-    def __init__(self, env, observe):
-        self._env, self._observe = env, observe
-
-    def __getattr__(self, name):
-        return getattr(self._env, name)
-
-    def step(self, action):
-        obs, success, done, info = self._env.step(action)
-        self._observe(obs)
-        return obs, success, done, info
+def _options(i, label):
+    """The sample / predict_action options of label i: {"component": i}, none for the composition."""
+    return {} if label == ALL_LABEL else {"component": i}

@@ -1,8 +1,10 @@
 """Meshcat replays of arm-task rollouts, exported as offline HTML.
 
-    rec = replay.record_episode("cube-red", seed=0)     # the scripted expert, one episode
-    replay.replay_html(rec, "build/cube-red.html")      # scene + animation + end-effector path
-    replay.replay_html([rec0, rec1], "build/two.html", paths={"mode 0": p0, "mode 1": p1})
+    rec = replay.record_expert("cube-red", seed=0)      # the scripted expert, one episode
+    rec = replay.record_policy(policy, "cube-red", 0)   # a policy's closed-loop episode
+    page = replay.replay_html(rec, "build/cube-red.html")  # scene + animation + end-effector path
+    page = replay.replay_html([rec0, rec1], "two.html", paths={"mode 0": p0, "mode 1": p1})
+    page.path, page.frames, page.colors                  # what was written and drawn (a ReplayPage)
 
 A `Recording` holds the rollout's qpos (and mocap poses) per control step, so the replay
 re-runs forward kinematics and poses every geom exactly as the simulation had it. The page draws
@@ -10,15 +12,18 @@ every visible geom of the MuJoCo model (boxes, spheres, capsules, cylinders, pla
 meshes), plays the rollout as a meshcat animation (play/pause and a time slider in the page's
 controls), and overlays end-effector paths as coloured polylines, one colour per source.
 
-`python -m fdp_lite render --task NAME --seed S --out build/NAME.html` writes one expert episode;
-with `--checkpoint PATH --components`, each FDP component's plan and rollout (viz/components.py).
+`python -m fdp_lite render --task NAME --seed S --out PATH.html` writes one expert episode
+(fdp_lite.cli).
 """
 import copy
 import os
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from . import scene3d
 
 # One colour per path source, in order (Tableau 10, without red and blue: the bricks are red and blue).
 PATH_COLORS = [
@@ -62,10 +67,26 @@ class Recording:
         return f"{self.task} seed {self.seed}"
 
 
-def record_rollout(env, act, task="rollout", seed=0, mode=0, max_steps=None):
+@dataclass(frozen=True)
+class ReplayPage:
+    """What replay_html wrote and drew: the page's path, its animation frames and frame rate,
+    the path labels (in order) and each label's rgb colour."""
+    path: Path
+    frames: int
+    paths: list
+    colors: dict
+    fps: int
+
+
+# ---------------------------------------------------------------- recording
+
+
+def record_rollout(env, act, task="rollout", seed=0, mode=0, max_steps=None, observe=None):
     """Run `act(env) -> action` in an already reset `env` until done; return a Recording.
 
-    `env` follows fdp_lite.envs.arm.ArmEnv (physics, ee_pos(), step(), control_dt).
+    `env` follows fdp_lite.envs.arm.ArmEnv (physics, ee_pos(), step(), control_dt); `observe`,
+    when given, gets each new observation (`observe(obs)`, after every step). Stops at done or
+    after `max_steps` control steps (default: env.max_steps; 0: the current state alone).
     """
     physics = env.physics
     model, data = physics.model.ptr, physics.data.ptr
@@ -80,7 +101,9 @@ def record_rollout(env, act, task="rollout", seed=0, mode=0, max_steps=None):
     snap()
     success, done, limit = False, False, max_steps if max_steps is not None else getattr(env, "max_steps", 10_000)
     while not done and len(qpos) <= limit:
-        _, success, done, _ = env.step(act(env))
+        obs, success, done, _ = env.step(act(env))
+        if observe is not None:
+            observe(obs)
         snap()
     return Recording(task=task, seed=int(seed), model=copy.deepcopy(model), qpos=np.stack(qpos),
                      ee_path=np.stack(ee), success=bool(success), control_dt=float(env.control_dt),
@@ -88,22 +111,56 @@ def record_rollout(env, act, task="rollout", seed=0, mode=0, max_steps=None):
                      mocap_quat=np.stack(mquat) if model.nmocap else None)
 
 
-def record_episode(task, seed=0):
+def record_expert(task, seed=0):
     """One episode of `task`'s scripted expert in make_env(task, seed); returns a Recording
     (qpos per control step, pinch-site path, success, the expert's mode)."""
-    from ..envs.arm import make_env
-    from ..envs.experts import make_expert
-    from ..envs.registry import check_task
+    from ..envs import check_task, make_env, make_expert  # lazy: dm_control, which replay_html does not need
 
     check_task(task)
-    seed = _seed(seed)
+    seed = check_seed(seed)
     env = make_env(task, seed=seed)
     env.reset(seed=seed)
     expert = make_expert(task, seed=seed)
     expert.reset(env)
-    rec = record_rollout(env, expert.act, task=task, seed=seed)
-    rec.mode = int(getattr(expert, "mode", 0))
-    return rec
+    return record_rollout(env, expert.act, task=task, seed=seed, mode=int(getattr(expert, "mode", 0)))
+
+
+def record_policy(policy, task, seed=0, noise_seed=None, options=None, max_steps=None):
+    """One closed-loop episode of `policy` in make_env(task, action_space=policy.config.action_space)
+    from reset(seed); returns a Recording.
+
+    Receding horizon as the evaluator runs it (evaluate.PolicyAgent): a To-step observation
+    history, the Ta executed actions of each chunk, then a new chunk. The policy's noise comes
+    from a torch generator seeded with `noise_seed` (default: `seed`); `options` (a dict) go to
+    every predict_action call, e.g. {"sampler": "ddpm", "num_steps": 100}, or {"component": 0}
+    for one FDP component alone. Stops at done or after `max_steps` control steps (default: the
+    env's max_steps).
+    """
+    from ..envs import check_task, make_env  # lazy: dm_control, which replay_html does not need
+    from ..evaluate import PolicyAgent  # lazy: evaluate imports fdp_lite.envs (dm_control)
+
+    check_task(task)
+    seed = check_seed(seed)
+    noise_seed = seed if noise_seed is None else check_seed(noise_seed, "noise_seed")
+    if options is not None and not isinstance(options, dict):
+        raise ValueError(f"options: got {type(options).__name__}, expected a dict of predict_action options or None")
+    max_steps = _check_max_steps(max_steps)
+    env = make_env(task, action_space=policy.config.action_space)
+    agent = PolicyAgent(policy, noise_seed, options)
+    agent.check(env, task)
+    agent.reset(0, env, env.reset(seed=seed), seed)
+    queue = deque()
+
+    def act(_):
+        if not queue:
+            queue.extend(agent.plan([0], {0: env})[0])  # (Ta, Da)
+        return queue.popleft()
+
+    return record_rollout(env, act, task=task, seed=seed, max_steps=max_steps,
+                          observe=lambda obs: agent.observe(0, obs))
+
+
+# ---------------------------------------------------------------- the page
 
 
 def pose_frames(rec, moving_only=True):
@@ -112,19 +169,8 @@ def pose_frames(rec, moving_only=True):
     Forward kinematics from the recorded qpos and mocap poses in a scratch MjData; with
     moving_only, geoms welded to the world (drawn once, where they are) are left out.
     """
-    from . import scene3d
-
-    model = rec.model
-    data = _scratch_data(rec, 0)
-    ids = scene3d.visible_geoms(model)
-    if moving_only:
-        ids = [i for i in ids if _moves(model, i)]
-    names = [scene3d.geom_name(model, i, SCENE_PREFIX) for i in ids]
-    frames = []
-    for k in range(len(rec.qpos)):
-        data = _scratch_data(rec, k, data)
-        frames.append({name: scene3d.geom_pose(data, i) for name, i in zip(names, ids)})
-    return frames
+    return scene3d.mujoco_pose_frames(rec.model, rec.qpos, prefix=SCENE_PREFIX, moving_only=moving_only,
+                                      mocap_pos=rec.mocap_pos, mocap_quat=rec.mocap_quat)
 
 
 def replay_html(recordings, out, paths=None, fps=None, play=True, camera=CAMERA_POSITION):
@@ -132,106 +178,74 @@ def replay_html(recordings, out, paths=None, fps=None, play=True, camera=CAMERA_
 
     recordings: a Recording or a list of them (same scene, e.g. seeds of one task): the
       animation plays them one after the other; the scene is drawn from the first.
-    out: the .html file to write; it must lie under build/ (or under $FDP_BUILD_DIR).
+    out: the .html file to write (any writable path; `~` is expanded, its folder created).
     paths: dict label -> (N, 3) points, one polyline and colour per label (PATH_COLORS in order);
       default: each recording's end-effector path, labelled "<task> seed <seed>".
     fps: animation frame rate (default: real time, 1 / control_dt).
+    play: whether the page starts playing the animation.
     camera: where the page's camera starts (world frame; it looks at the origin).
-    Returns the path written. `replay_html.last` holds what was drawn (frames, paths, colours).
+    It draws in the process's meshcat viewer (scene3d.viewer), clearing what was drawn there.
+    Returns a ReplayPage: the path written, the frame count, the path labels, their colours, fps.
     """
-    from . import scene3d
-
     recs = _as_recordings(recordings)
     out = check_out(out)
-    if paths is None:
-        paths = {r.label: r.ee_path for r in recs}
-    paths = _check_paths(paths)
+    paths = _check_paths({r.label: r.ee_path for r in recs} if paths is None else paths)
     fps = int(round(1.0 / recs[0].control_dt)) if fps is None else int(fps)
     if fps < 1:
         raise ValueError(f"fps: got {fps}, expected >= 1")
 
     vis = scene3d.viewer(reset=True)
-    scene3d.mujoco_scene(vis, recs[0].model, _scratch_data(recs[0], 0), prefix=SCENE_PREFIX)
-    colors = {}
-    for n, (label, pts) in enumerate(paths.items()):
-        colors[label] = PATH_COLORS[n % len(PATH_COLORS)]
+    first = recs[0]
+    scene3d.mujoco_scene(vis, first.model, scene3d.posed_data(first.model, first.qpos[0], *_mocap(first, 0)),
+                         prefix=SCENE_PREFIX)
+    colors = {label: PATH_COLORS[n % len(PATH_COLORS)] for n, label in enumerate(paths)}
+    for label, pts in paths.items():
         scene3d.polyline(vis, f"{PATHS_PREFIX}/{_node_name(label)}", pts, colors[label], linewidth=3.0)
     frames = [f for r in recs for f in pose_frames(r)]
     scene3d.animate(vis, frames, fps=fps, play=play)
-    set_camera(vis, camera)
+    scene3d.set_camera(vis, camera)
     out.write_text(vis.static_html(), encoding="utf-8")
-    replay_html.last = {"frames": len(frames), "paths": list(paths), "colors": colors, "fps": fps}
-    return out
+    return ReplayPage(path=out, frames=len(frames), paths=list(paths), colors=colors, fps=fps)
 
 
-replay_html.last = None
-
-
-def set_camera(vis, position=CAMERA_POSITION):
-    """Put meshcat's default camera at `position` (world frame, z up), looking at the origin
-    (the page's orbit controls turn about the origin)."""
-    x, y, z = (float(v) for v in position)
-    # the camera object sits in a y-up frame ("rotated"): world (x, y, z) -> (x, z, -y)
-    vis["/Cameras/default/rotated/<object>"].set_property("position", [x, z, -y])
-
-
-def render_command(args):
-    """`python -m fdp_lite render --task NAME --seed S --out build/NAME.html` (one expert episode);
-    with `--checkpoint PATH --components`, each FDP component's chunk and rollout (viz.components)."""
-    from ..envs.registry import check_task
-
-    checkpoint, components = getattr(args, "checkpoint", None), getattr(args, "components", False)
-    if components and checkpoint is None:
-        raise ValueError("--components: got no --checkpoint, expected --checkpoint PATH (an FDP checkpoint) "
-                         "with --components")
-    if checkpoint is not None and not components:
-        raise ValueError(f"--checkpoint: got {checkpoint!r} without --components, expected --components with it "
-                         "(render without --checkpoint replays the scripted expert)")
-    if components:
-        from .components import components_command
-
-        return components_command(args)
-    check_task(args.task)
-    seed = _seed(args.seed, "--seed")
-    out = check_out(args.out, "--out")
-    rec = record_episode(args.task, seed)
-    path = replay_html(rec, out)
-    info = replay_html.last
-    legend = ", ".join(f"{k}: rgb{tuple(round(c, 2) for c in v)}" for k, v in info["colors"].items())
-    print(f"{path}: {info['frames']} frames at {info['fps']} fps, {path.stat().st_size / 1e6:.1f} MB "
-          f"(task {args.task}, seed {seed}, success {rec.success}, expert mode {rec.mode}; paths {legend})")
-    return 0
-
-
-# ---------------------------------------------------------------- helpers
-
-
-def build_root():
-    """The build folder outputs must go under: $FDP_BUILD_DIR, else the repo's build/."""
-    from ..paths import REPO
-
-    return Path(os.environ.get("FDP_BUILD_DIR", REPO / "build")).resolve()
+# ---------------------------------------------------------------- argument checks
 
 
 def check_out(out, name="out"):
-    """`out` as a resolved Path ending in .html inside a build/ folder (its parent is created)."""
+    """`out` as a resolved Path ending in .html (`~` expanded, its parent folder created)."""
     if not isinstance(out, (str, os.PathLike)) or not str(out):
-        raise ValueError(f"{name}: got {out!r}, expected a path to an .html file under build/")
+        raise ValueError(f"{name}: got {out!r}, expected a path to an .html file")
     path = Path(out).expanduser().resolve()
     if path.suffix.lower() not in (".html", ".htm"):
         raise ValueError(f"{name}: got {str(out)!r}, expected a path ending in .html")
-    root = build_root()
-    if not (path.is_relative_to(root) or "build" in path.parent.parts):
-        raise ValueError(f"{name}: got {str(out)!r}, expected a path under build/ (e.g. build/replay.html) "
-                         f"or under {root}")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{name}: got {str(out)!r}, expected a path whose folder can be created "
+                         f"({e.strerror}: {e.filename})") from e
+    existed = path.exists()
+    try:  # open it for appending (and remove it again if it is new): writable, whoever runs this
+        with open(path, "a", encoding="utf-8"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{name}: got {str(out)!r}, expected a writable path ({e.strerror})") from e
+    if not existed:
+        path.unlink()
     return path
 
 
-def _seed(seed, name="seed"):
+def check_seed(seed, name="seed"):
+    """`seed` as an int, if it is an integer >= 0."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"{name}: got {seed!r}, expected an integer >= 0")
     return int(seed)
+
+
+def _check_max_steps(max_steps):
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
+                                  or max_steps < 1):
+        raise ValueError(f"max_steps: got {max_steps!r}, expected an integer >= 1 or None")
+    return max_steps
 
 
 def _as_recordings(recordings):
@@ -239,7 +253,7 @@ def _as_recordings(recordings):
         if isinstance(recordings, (list, tuple)) else None
     if not recs or not all(isinstance(r, Recording) for r in recs):
         raise ValueError(f"recordings: got {type(recordings).__name__}, expected a Recording or a non-empty "
-                         "list of them (from record_episode or record_rollout)")
+                         "list of them (from record_expert, record_policy or record_rollout)")
     first = recs[0].model
     names = [first.geom(i).name for i in range(first.ngeom)]
     for k, r in enumerate(recs[1:], 1):
@@ -265,20 +279,6 @@ def _node_name(label):
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in label) or "path"
 
 
-def _moves(model, i):
-    body = model.geom_bodyid[i]
-    return int(model.body_weldid[body]) != 0 or int(model.body_mocapid[body]) >= 0 \
-        or int(model.body_mocapid[model.body_weldid[body]]) >= 0
-
-
-def _scratch_data(rec, k, data=None):
-    """An MjData posed at step k of `rec` (qpos and mocap poses, then kinematics)."""
-    import mujoco
-
-    data = mujoco.MjData(rec.model) if data is None else data
-    data.qpos[:] = rec.qpos[k]
-    if rec.mocap_pos is not None:
-        data.mocap_pos[:] = rec.mocap_pos[k]
-        data.mocap_quat[:] = rec.mocap_quat[k]
-    mujoco.mj_kinematics(rec.model, data)
-    return data
+def _mocap(rec, k):
+    """(mocap_pos, mocap_quat) of step k of `rec`, (None, None) for a model without mocap bodies."""
+    return (None, None) if rec.mocap_pos is None else (rec.mocap_pos[k], rec.mocap_quat[k])

@@ -4,6 +4,7 @@
     paths = scene3d.mujoco_scene(vis, model, data)  # every visible geom, posed from data
     frames = scene3d.mujoco_pose_frames(model, qpos_list)
     scene3d.animate(vis, frames, fps=30)
+    scene3d.set_camera(vis, (0.75, -0.85, 0.6))   # where the page's camera starts
     scene3d.export_html(vis, "drop")              # build/meshcat/drop.html, works offline
 
 meshcat runs a small server in a subprocess; `static_html()` asks it for a self-contained page
@@ -12,6 +13,7 @@ browser connects. Colours are (r, g, b) or (r, g, b, a) in [0, 1], or a 0xRRGGBB
 """
 import atexit
 import contextlib
+import html
 import io
 import re
 import signal
@@ -20,7 +22,6 @@ import sys
 import threading
 import time
 import warnings
-
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +33,11 @@ with warnings.catch_warnings():  # meshcat 0.3.2 imports zmq's deprecated ioloop
     from meshcat.animation import Animation
 
 from ..paths import build_dir
+from .plots import in_jupyter, inline_enabled
 
+# The process's meshcat viewer and its server subprocess (see `viewer`): one per process, reused.
 _VIS = None
+_SERVER = None
 
 # MuJoCo geom type ids (mujoco.mjtGeom), spelled out so this module imports without mujoco.
 PLANE, HFIELD, SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH = 0, 1, 2, 3, 4, 5, 6, 7
@@ -56,9 +60,6 @@ def viewer(reset=False, quiet=True):
         _VIS.delete()
         _VIS.set_animation(Animation(), play=False)
     return _VIS
-
-
-_SERVER = None  # the meshcat server subprocess
 
 
 def _start_server(timeout=30.0):
@@ -176,7 +177,8 @@ def animate(vis, frames, fps=30, play=True, repetitions=1):
     the scene, so export_html afterwards keeps it (the page has play/pause controls).
     """
     if not isinstance(frames, (list, tuple)) or not frames:
-        raise ValueError(f"frames: got {type(frames).__name__}, expected a non-empty list of dicts path -> 4x4 transform")
+        raise ValueError(f"frames: got {type(frames).__name__}, expected a non-empty list of dicts "
+                         "path -> 4x4 transform")
     anim = Animation(default_framerate=fps)
     for i, frame in enumerate(frames):
         if not isinstance(frame, dict):
@@ -186,6 +188,14 @@ def animate(vis, frames, fps=30, play=True, repetitions=1):
                 at[path].set_transform(_pose(pose))
     vis.set_animation(anim, play=play, repetitions=repetitions)
     return anim
+
+
+def set_camera(vis, position):
+    """Put meshcat's default camera at `position` (world frame, z up), looking at the origin
+    (the page's orbit controls turn about the origin)."""
+    x, y, z = _floats(position, "position", 3)
+    # the camera object sits in a y-up frame ("rotated"): world (x, y, z) -> (x, z, -y)
+    vis["/Cameras/default/rotated/<object>"].set_property("position", [x, z, -y])
 
 
 def export_html(vis, name):
@@ -201,8 +211,6 @@ def export_html(vis, name):
 def show(vis, height=400):
     """In a notebook, an inline static snapshot of the scene (an IPython HTML object, ~0.9 MB);
     elsewhere, or with FDP_INLINE_PLOTS=0, print the server URL and return None."""
-    from .plots import in_jupyter, inline_enabled
-
     if in_jupyter() and inline_enabled():
         return vis.render_static(height=height)
     print(f"meshcat scene: {vis.url()}")
@@ -213,14 +221,10 @@ def show_file(path, height=420):
     """In a notebook, an offline meshcat page (a file written by export_html / replay_html) inline,
     as an iframe whose `srcdoc` holds the whole page, so it shows wherever the notebook is opened
     and in the saved notebook; elsewhere, or with FDP_INLINE_PLOTS=0, print the file's path."""
-    import html
-
-    from IPython.display import HTML
-
-    from .plots import in_jupyter, inline_enabled
-
     path = Path(path)
     if in_jupyter() and inline_enabled():
+        from IPython.display import HTML  # lazy: only inside a notebook
+
         page = html.escape(path.read_text(encoding="utf-8"), quote=True)
         return HTML(f'<iframe srcdoc="{page}" style="width: 100%; height: {int(height)}px; border: 0"></iframe>')
     print(f"meshcat page: {path}")
@@ -294,28 +298,52 @@ def mujoco_scene(vis, model, data, prefix="mujoco", groups=(0, 1, 2)):
     return paths
 
 
-def mujoco_pose_frames(model, qpos_list, prefix="mujoco", groups=(0, 1, 2), moving_only=True):
+def moving_geoms(model, ids):
+    """The geoms of `ids` that can move: on a body not welded to the world, or on a mocap body."""
+    bodies = model.geom_bodyid
+    return [i for i in ids if int(model.body_weldid[bodies[i]]) != 0 or int(model.body_mocapid[bodies[i]]) >= 0]
+
+
+def posed_data(model, qpos, mocap_pos=None, mocap_quat=None, data=None):
+    """An MjData (`data`, else a new one) at `qpos` and the mocap poses, after forward kinematics."""
+    import mujoco  # lazy: the drawing functions above need no mujoco
+
+    data = mujoco.MjData(model) if data is None else data
+    data.qpos[:] = qpos
+    if mocap_pos is not None:
+        data.mocap_pos[:] = mocap_pos
+        data.mocap_quat[:] = mocap_quat
+    mujoco.mj_kinematics(model, data)
+    return data
+
+
+def mujoco_pose_frames(model, qpos_list, prefix="mujoco", groups=(0, 1, 2), moving_only=True,
+                       mocap_pos=None, mocap_quat=None):
     """Animation frames for a rollout: one dict path -> 4x4 geom transform per qpos in `qpos_list`.
 
-    Each qpos is put into a scratch MjData and run through forward kinematics. With
-    moving_only, geoms welded to the world (floors, static props) are left out of the frames.
+    Each qpos (and, when given, the mocap poses of its step: mocap_pos (T, nmocap, 3) and
+    mocap_quat (T, nmocap, 4)) is put into a scratch MjData and run through forward kinematics.
+    With moving_only, geoms welded to the world (floors, static props) are left out of the frames.
     """
-    import mujoco
-
-    data = mujoco.MjData(model)
+    if (mocap_pos is None) != (mocap_quat is None):
+        given = "mocap_pos" if mocap_quat is None else "mocap_quat"
+        raise ValueError(f"mocap_pos, mocap_quat: got only {given}, expected both or neither")
+    if mocap_pos is not None and not len(mocap_pos) == len(mocap_quat) == len(qpos_list):
+        raise ValueError(f"mocap_pos, mocap_quat: got {len(mocap_pos)} and {len(mocap_quat)} steps, expected "
+                         f"{len(qpos_list)} (one per qpos)")
     ids = visible_geoms(model, groups)
     if moving_only:
-        moving = lambda i: int(model.body_weldid[model.geom_bodyid[i]]) != 0 \
-            or int(model.body_mocapid[model.geom_bodyid[i]]) >= 0
-        ids = [i for i in ids if moving(i)]
+        ids = moving_geoms(model, ids)
+    names = [geom_name(model, i, prefix) for i in ids]
+    data = None
     frames = []
     for k, qpos in enumerate(qpos_list):
         qpos = np.asarray(qpos, dtype=float)
         if qpos.shape != (model.nq,):
             raise ValueError(f"qpos_list[{k}]: got shape {qpos.shape}, expected ({model.nq},) = (model.nq,)")
-        data.qpos[:] = qpos
-        mujoco.mj_kinematics(model, data)
-        frames.append({geom_name(model, i, prefix): geom_pose(data, i) for i in ids})
+        mocap = (None, None) if mocap_pos is None else (mocap_pos[k], mocap_quat[k])
+        data = posed_data(model, qpos, *mocap, data=data)
+        frames.append({name: geom_pose(data, i) for name, i in zip(names, ids)})
     return frames
 
 
