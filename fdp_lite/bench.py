@@ -74,7 +74,7 @@ def _train_step(policy, params, batch):
 
 def arm_eval(episodes=40, task="cube-red", seed=0, width=None, progress=False):
     """Batched vs sequential evaluation of one policy on `episodes` episodes of an arm task."""
-    from . import evaluate as ev
+    from . import evaluate as ev  # lazy: the arm tasks (dm_control), only for this entry
 
     torch.manual_seed(seed)
     cfg = PolicyConfig(**{**BENCH_CONFIG, **({"width": width} if width else {})})
