@@ -228,7 +228,7 @@ def render_expert(args):
 
 def render_components(args):
     """The two pages of viz.components.components_html, and each rollout's success."""
-    from .checkpoint import load_checkpoint
+    from .checkpoint import load_checkpoint  # torch
     from .envs import check_task  # dm_control
     from .viz.components import components_html  # meshcat, mujoco
     from .viz.replay import check_out

@@ -18,15 +18,17 @@ Shapes follow the course's policy convention with To = 1 observation step and an
 H = 1: `sample` returns obs (n, 1, 1) and action (n, 1, 2); `sample_given` returns exact
 conditional samples as points (n, 2), the format of `fdp_lite.toy2d.energy_distance`.
 
+This module is the world only; it knows no learner. `fdp_lite.policy2d` holds the policy side:
+
     obs, action = tasks2d.sample(512, generator)
-    result = fit(make_policy("fdp", tasks2d.config()), tasks2d.batch_fn(256), steps=2000)
-    tasks2d.evaluate(result.ema)["mean"]        # mean energy distance over an observation grid
+    result = fit(make_policy("fdp", policy2d.task_config()), tasks2d.batch_fn(256), steps=2000)
+    policy2d.energy_scores(result.ema)["mean"]   # mean energy distance over an observation grid
 """
 import math
 
 import torch
 
-from .policies import PolicyConfig
+from .toy2d.checks import _count
 
 OBS_DIM = 1  # Do: the observation is one number c
 ACTION_DIM = 2  # Da: the action is a point in the plane
@@ -35,18 +37,12 @@ RADIUS = 0.6  # radius of the ring regime
 REGIMES = ("ring", "pair")
 
 __all__ = ["OBS_DIM", "ACTION_DIM", "STD", "RADIUS", "REGIMES", "regime", "modes", "sample", "sample_given",
-           "obs_tensor", "obs_grid", "batch_fn", "config", "evaluate", "gaussian_baseline"]
+           "obs_tensor", "obs_grid", "batch_fn", "gaussian_baseline"]
 
 
 # ----------------------------------------------------------------------------------------------
 # input checks
 # ----------------------------------------------------------------------------------------------
-def _count(n, name="n"):
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"{name}: got {n!r}, expected an integer >= 1")
-    return n
-
-
 def _generator(generator, name="generator"):
     if generator is not None and not isinstance(generator, torch.Generator):
         raise ValueError(f"{name}: got {type(generator).__name__}, expected a torch.Generator or None")
@@ -168,52 +164,3 @@ def batch_fn(batch_size=256):
         return {"obs": obs, "action": action}
 
     return draw
-
-
-def config(**overrides):
-    """The PolicyConfig for this task: To = H = Ta = 1, a small FiLM MLP (width 64, depth 2, step
-    embedding 32), K = 4 components, a router of width 64. Any field can be overridden."""
-    base = dict(obs_dim=OBS_DIM, action_dim=ACTION_DIM, n_obs_steps=1, horizon=1, n_action_steps=1,
-                net="mlp", width=64, depth=2, step_dim=32, router_hidden=64, num_components=4,
-                num_experts=4, top_k=2)
-    base.update(overrides)
-    return PolicyConfig(**base)
-
-
-# ----------------------------------------------------------------------------------------------
-# sample quality
-# ----------------------------------------------------------------------------------------------
-def evaluate(policy, grid=None, n=256, seed=0, **sample_options):
-    """Energy distance between a policy's samples and exact samples of p(a | c), over a grid of c.
-
-    `policy`: anything with `sample(obs, generator=..., **options)` returning (N, 1, 2) (every
-    fdp_lite policy), or a callable `f(c, n, generator) -> (n, 2)` (e.g. `gaussian_baseline`).
-    `grid`: observations (default `obs_grid(8)`); n samples per observation; `sample_options` go to
-    `policy.sample` (e.g. component=0). Deterministic for a given seed.
-
-    Returns {"grid": [c...], "per_obs": [energy distance per c], "mean": their mean}. The energy
-    distance (`fdp_lite.toy2d.energy_distance`, unbiased) is 0 in expectation for a perfect policy.
-    """
-    from .toy2d import energy_distance
-
-    grid = obs_grid(8) if grid is None else [_obs_value(c, f"grid[{i}]") for i, c in enumerate(grid)]
-    if not grid:
-        raise ValueError("grid: got an empty sequence, expected at least one observation c in [-1, 1]")
-    n = _count(n)
-    if n < 2:
-        raise ValueError(f"n: got {n}, expected at least 2 samples per observation")
-    has_sample = hasattr(policy, "sample") and hasattr(policy, "config")
-    if not has_sample and not callable(policy):
-        raise ValueError(f"policy: got {type(policy).__name__}, expected a policy with .sample or a callable f(c, n, generator)")
-    gen_model = torch.Generator().manual_seed(seed)
-    gen_exact = torch.Generator().manual_seed(seed + 1)
-    per_obs = []
-    for c in grid:
-        if has_sample:
-            x = policy.sample(obs_tensor([c], repeat=n), generator=gen_model, **sample_options).reshape(n, -1)
-        else:
-            x = torch.as_tensor(policy(c, n, gen_model), dtype=torch.float32).reshape(n, -1)
-        if x.shape != (n, 2):
-            raise ValueError(f"policy: its samples have shape {tuple(x.shape)} per observation, expected ({n}, 2)")
-        per_obs.append(energy_distance(x.float().cpu(), sample_given(c, n, gen_exact)))
-    return {"grid": grid, "per_obs": per_obs, "mean": sum(per_obs) / len(per_obs)}

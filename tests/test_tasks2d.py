@@ -7,9 +7,7 @@ import torch
 from fdp_lite import tasks2d
 from fdp_lite.exercises import fdp as ex
 from fdp_lite.exercises._check import ExerciseError
-from fdp_lite.policies import make_policy
 from fdp_lite.toy2d import energy_distance
-from fdp_lite.train import fit
 
 
 def gen(seed=0):
@@ -75,10 +73,7 @@ def test_joint_samples_follow_the_conditional():
         assert energy_distance(joint, other) > 0.1
 
 
-def test_config_and_obs_helpers():
-    cfg = tasks2d.config(width=32)
-    assert (cfg.obs_dim, cfg.action_dim, cfg.n_obs_steps, cfg.horizon, cfg.n_action_steps) == (1, 2, 1, 1, 1)
-    assert cfg.width == 32 and cfg.num_components == 4
+def test_obs_helpers():
     grid = tasks2d.obs_grid(4)
     assert grid == [-0.75, -0.25, 0.25, 0.75]
     obs = tasks2d.obs_tensor(grid, repeat=3)
@@ -111,33 +106,6 @@ def test_other_bad_input_is_named():
         tasks2d.batch_fn(-1)
     with pytest.raises(ValueError, match=r"values\[1\]: got 2.0"):
         tasks2d.obs_tensor([0.0, 2.0])
-    with pytest.raises(ValueError, match=r"grid: got an empty"):
-        tasks2d.evaluate(tasks2d.gaussian_baseline, grid=[])
-
-
-# ------------------------------------------------------------------ sample quality
-def test_energy_distance_separates_exact_from_unimodal():
-    exact = tasks2d.evaluate(lambda c, n, g: tasks2d.sample_given(c, n, g), n=256)
-    gauss = tasks2d.evaluate(tasks2d.gaussian_baseline, n=256)
-    assert abs(exact["mean"]) < 0.005 and len(exact["per_obs"]) == 8
-    assert gauss["mean"] > 0.03
-
-
-def test_short_fdp_training_beats_untrained_and_the_gaussian():
-    torch.manual_seed(0)
-    policy = make_policy("fdp", tasks2d.config())
-    grid = tasks2d.obs_grid(4)
-    before = tasks2d.evaluate(policy, grid=grid, n=256)["mean"]
-    result = fit(policy, tasks2d.batch_fn(256), steps=400, lr=2e-3, progress=False)
-    after = tasks2d.evaluate(result.ema, grid=grid, n=256)["mean"]
-    gauss = tasks2d.evaluate(tasks2d.gaussian_baseline, grid=grid, n=256)["mean"]
-    assert after < before / 3, (before, after)
-    assert after < gauss, (after, gauss)
-    # the FDP interface the notebook relies on: router weights and one component alone
-    w = result.ema.weights(tasks2d.obs_tensor(grid))
-    assert w.shape == (4, 4) and torch.allclose(w.sum(1), torch.ones(4), atol=1e-5)
-    one = tasks2d.evaluate(result.ema, grid=grid, n=64, component=0)
-    assert len(one["per_obs"]) == 4 and all(math.isfinite(v) for v in one["per_obs"])
 
 
 # ------------------------------------------------------------------ exercises

@@ -1,5 +1,10 @@
 """fdp_lite.toy2d: exact densities, grid products, metrics, correctors; and the 01/02 exercise checks."""
 
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -8,6 +13,9 @@ from fdp_lite.diffusion import NoiseSchedule
 from fdp_lite.exercises import ExerciseError
 from fdp_lite.exercises import ddpm as ex_ddpm
 from fdp_lite.exercises import poe as ex_poe
+from fdp_lite.toy2d import distributions, grid, mcmc, metrics
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def gen(seed=0):
@@ -111,6 +119,20 @@ def test_log_prob_bad_input():
         T.Bar().log_prob(torch.zeros(5, 3))
     with pytest.raises(ValueError, match="weights: got 1 weights, expected 2"):
         T.product_on_grid([T.Bar(), T.ring_of_gaussians()], weights=[1.0])
+    with pytest.raises(ValueError, match=r"covs, stds: got neither, expected exactly one"):
+        T.GaussianMixture([[0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"covs, stds: got both"):
+        T.GaussianMixture([[0.0, 0.0]], covs=torch.eye(2)[None], stds=[0.1])
+    with pytest.raises(ValueError, match=r"log_probs: got an empty list, expected a non-empty list of callables"):
+        T.product_on_grid([])
+    with pytest.raises(ValueError, match=r"log_probs: got a list holding int, expected"):
+        T.product_on_grid([T.Bar(), 3])
+    with pytest.raises(ValueError, match=r"log_probs: got a product that is zero"):
+        T.product_on_grid([lambda x: torch.full((x.shape[0],), -float("inf"))])
+    with pytest.raises(ValueError, match=r"lim: got the window \(2.0, 3.0, 2.0, 3.0\), which holds none"):
+        T.diffuse_grid(T.product_on_grid([T.Gaussian((0.0, 0.0), std=0.01)], lim=0.1, n=20), 1.0, lim=(2, 3, 2, 3))
+    with pytest.raises(ValueError, match=r"eps_fns: got a list holding str, expected a non-empty list"):
+        T.composed_eps([T.Bar().eps_fn(NoiseSchedule()), "eps"])
 
 
 # -- Langevin correctors ------------------------------------------------------------------------
@@ -152,6 +174,38 @@ def test_sample_with_corrector_k0_equals_schedule_sample():
     assert torch.equal(a, b)
 
 
+def test_sample_with_corrector_runs_its_langevin_steps_inside_schedule_sample():
+    """K > 0: the same draws as schedule.sample with K ULA steps as its corrector (x_T drawn first)."""
+    sched = NoiseSchedule()
+    eps_fn = T.composed_eps([T.ring_of_gaussians().eps_fn(sched), T.Bar().eps_fn(sched)])
+    eta = T.sigma2_steps(sched, 0.5)
+    a = T.sample_with_corrector(eps_fn, sched, 40, sampler="ddim", num_steps=10, corrector_steps=2, step_size=eta,
+                                generator=gen(17))
+    g = gen(17)
+
+    def corrector(x, t):
+        for _ in range(2):
+            x = T.ula_step(x, eps_fn, t, sched, eta, g)
+        return x
+
+    b = sched.sample(eps_fn, torch.randn(40, 2, generator=g), "ddim", 10, generator=g, corrector=corrector)
+    assert torch.equal(a, b)
+
+
+def test_sample_with_corrector_info_and_progress(capsys):
+    sched = NoiseSchedule()
+    ring = T.ring_of_gaussians()
+    energy = ring.energy_fn(sched)
+    x, info = T.sample_with_corrector(ring.eps_fn(sched), sched, 30, num_steps=5, corrector_steps=2, corrector="mala",
+                                      energy_fn=energy, step_size=T.sigma2_steps(sched, 0.1), generator=gen(18),
+                                      progress=True, return_info=True)
+    assert x.shape == (30, 2) and 0 < info["accept_rate"] <= 1
+    assert "ddpm+2xmala" in capsys.readouterr().err  # tqdm's bar, on stderr
+    _, info = T.sample_with_corrector(ring.eps_fn(sched), sched, 30, num_steps=5, corrector_steps=1, generator=gen(18),
+                                      return_info=True)
+    assert info == {"accept_rate": None}  # ULA proposes nothing to accept
+
+
 def test_corrector_reduces_composition_bias():
     """Ring × bar with exact expert scores: ULA at each level moves samples closer to the exact product."""
     sched = NoiseSchedule()
@@ -171,6 +225,17 @@ def test_corrector_bad_input():
         T.sample_with_corrector(eps, sched, 10, corrector="mala", corrector_steps=1)
     with pytest.raises(ValueError, match="corrector: got 'hmc'"):
         T.sample_with_corrector(eps, sched, 10, corrector="hmc")
+    for bad in (-1, 1.5, "2", True):
+        with pytest.raises(ValueError, match=f"corrector_steps: got {bad!r}, expected an integer >= 0"):
+            T.sample_with_corrector(eps, sched, 10, corrector="mala", corrector_steps=bad)
+    with pytest.raises(ValueError, match="sampler: got 'euler'"):
+        T.sample_with_corrector(eps, sched, 10, sampler="euler")
+    with pytest.raises(ValueError, match="schedule: got int"):
+        T.sample_with_corrector(eps, 100, 10)
+    with pytest.raises(ValueError, match="n: got 0, expected an integer >= 1"):
+        T.sample_with_corrector(eps, sched, 0)
+    with pytest.raises(ValueError, match=r"num_steps: got 101, expected an integer in \[1, 100\]"):
+        T.sample_with_corrector(eps, sched, 10, num_steps=101)
     with pytest.raises(ValueError, match="step_size: got -0.1"):
         T.ula_step(torch.zeros(3, 2), eps, 5, sched, -0.1)
 
@@ -216,15 +281,38 @@ def test_poe_checks_accept_reference_and_reject_wrong():
         ex_poe.check_composed_eps(normalized)
 
 
-# -- glue to the policies ----------------------------------------------------------------------
-def test_policy_glue_shapes():
-    from fdp_lite.policies import PolicyConfig, make_policy
+# -- layout: one concept per module, a world that knows no learner ----------------------------------
+WORLD_MODULES = ["fdp_lite/toy2d/checks.py", "fdp_lite/toy2d/distributions.py", "fdp_lite/toy2d/grid.py",
+                 "fdp_lite/toy2d/metrics.py", "fdp_lite/toy2d/mcmc.py", "fdp_lite/toy2d/__init__.py",
+                 "fdp_lite/tasks2d.py"]
 
-    pol = make_policy("dp", PolicyConfig(obs_dim=0, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1, width=32, depth=1))
-    batch = T.points_batch_fn(T.Bar().sample(100, gen(0)), 16)(gen(1))
-    assert batch["obs"].shape == (16, 1, 0) and batch["action"].shape == (16, 1, 2)
-    assert torch.isfinite(pol.compute_loss(batch))
-    eps = T.policy_eps_fn(pol)(torch.zeros(7, 2), 3)
-    assert eps.shape == (7, 2)
-    with pytest.raises(ValueError, match="expected an unconditional 2D policy"):
-        T.policy_eps_fn(make_policy("dp", PolicyConfig(obs_dim=3, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1, width=32, depth=1)))
+
+def test_the_2d_worlds_import_no_learner():
+    """toy2d and tasks2d import no policy, network or training code (fdp_lite.policy2d is the glue)."""
+    code = ("import sys, fdp_lite.toy2d, fdp_lite.tasks2d; "
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('fdp_lite'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert "fdp_lite.tasks2d" in out and "fdp_lite.toy2d.mcmc" in out
+    learners = [m for m in out if m.split(".")[1:2] in (["policies"], ["nets"], ["train"], ["policy2d"], ["evaluate"])]
+    assert not learners, learners
+
+
+@pytest.mark.parametrize("path", WORLD_MODULES + ["fdp_lite/policy2d.py", "fdp_lite/exercises/ddpm.py",
+                                                  "fdp_lite/exercises/poe.py", "fdp_lite/exercises/fdp.py"])
+def test_fdp_lite_imports_sit_at_the_top_of_the_file(path):
+    tree = ast.parse((REPO / path).read_text())
+    top = set(map(id, tree.body))
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Import, ast.ImportFrom)) and id(node) not in top:
+            own = isinstance(node, ast.ImportFrom) and (node.level > 0 or (node.module or "").startswith("fdp_lite"))
+            own = own or any(a.name.startswith("fdp_lite") for a in getattr(node, "names", []))
+            assert not own, f"{path}:{node.lineno}: a function-local import of fdp_lite's own modules"
+
+
+def test_the_package_reexports_every_public_name():
+    for module in (distributions, grid, mcmc, metrics):
+        for name in module.__all__:
+            assert getattr(T, name) is getattr(module, name) and name in T.__all__, name
+    assert sorted(T.__all__) == sorted(n for m in (distributions, grid, mcmc, metrics) for n in m.__all__)
+    for gone in ("points_batch_fn", "policy_eps_fn"):  # moved to fdp_lite.policy2d
+        assert not hasattr(T, gone)

@@ -224,3 +224,21 @@ def test_check_against_mujoco():
 def test_check_install_reports_rows():
     rows = ex.check_install()
     assert {r["package"] for r in rows} >= {"torch", "mujoco", "meshcat", "rerun-sdk"}
+
+
+def test_fit_streams_its_loss_into_a_figure():
+    import torch
+
+    from fdp_lite.policies import PolicyConfig, make_policy
+    from fdp_lite.train import fit
+
+    policy = make_policy("dp", PolicyConfig(obs_dim=2, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1,
+                                            width=16, depth=1, step_dim=8))
+    fig = plots.Figure("fit loss")
+
+    def batch_fn(g):
+        return {"obs": torch.randn(8, 1, 2, generator=g), "action": torch.rand(8, 1, 2, generator=g) * 2 - 1}
+
+    fit(policy, batch_fn, 25, figure=fig, progress=False, log_every=10)
+    assert len(fig._ops) == 4  # steps 0, 10, 20 and the last (24)
+    assert fig.save().stat().st_size > 0

@@ -106,6 +106,8 @@ def check_ddpm_step(ddpm_step, trials=24, seed=0):
                 hint = " Hint: at t = 0 the step adds no noise (ᾱ_{-1} = 1) and returns the mean."
             elif torch.allclose(got - mean, (1 - sched.alphas[t]).sqrt() * noise, atol=1e-4):
                 hint = " Hint: the noise's std is the posterior one, √(β_t(1-ᾱ_{t-1})/(1-ᾱ_t)), not √β_t."
-            raise ExerciseError(f"exercise '{name}': at t = {t} your step differs from the reference by up to {err:.3g}.{hint}")
+            raise ExerciseError(f"exercise '{name}': at t = {t} your step differs from the reference "
+                                f"by up to {err:.3g}.{hint}")
         worst = max(worst, err)
-    return passed(name, f"{len(ts)} random steps (t = 0 and 99 included) match NoiseSchedule.ddpm_step (max error {worst:.1e})")
+    return passed(name, f"{len(ts)} random steps (t = 0 and 99 included) match NoiseSchedule.ddpm_step "
+                        f"(max error {worst:.1e})")

@@ -153,7 +153,8 @@ def check_affine(fn, seed=0):
     for logits in cases:
         want = _library_affine(logits)
         got = _call(fn, name, logits.clone())
-        expect(torch.isfinite(got).all(), name, f"for logits {tuple(logits.shape)} your function returned NaN or inf values."
+        expect(torch.isfinite(got).all(), name,
+               f"for logits {tuple(logits.shape)} your function returned NaN or inf values."
                + _affine_hint(got.nan_to_num(), logits))
         expect(_close(got, want), name,
                f"for logits of shape {tuple(logits.shape)}: {_diff(got, want, 'Router(mode=affine)')}."

@@ -31,12 +31,16 @@ def check_product_of_gaussians(fn, trials=20, seed=0):
     for i in range(trials):
         mu1, mu2 = torch.randn(2, generator=g), torch.randn(2, generator=g)
         cov1, cov2 = _random_cov(g, 0.5), _random_cov(g, 0.3)
-        w1, w2 = (1.0, 1.0) if i < trials // 2 else (float(torch.rand(1, generator=g)) * 2 + 0.2, float(torch.rand(1, generator=g)) * 2 + 0.2)
+        if i < trials // 2:
+            w1, w2 = 1.0, 1.0
+        else:
+            w1, w2 = (float(torch.rand(1, generator=g)) * 2 + 0.2, float(torch.rand(1, generator=g)) * 2 + 0.2)
         try:
             out = fn(mu1.clone(), cov1.clone(), mu2.clone(), cov2.clone(), w1, w2)
         except Exception as exc:
             raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: {exc}") from exc
-        expect(isinstance(out, (tuple, list)) and len(out) == 2, name, f"expected a pair (mean, cov), got {type(out).__name__}")
+        expect(isinstance(out, (tuple, list)) and len(out) == 2, name,
+               f"expected a pair (mean, cov), got {type(out).__name__}")
         mean, cov = (torch.as_tensor(v, dtype=torch.float32) for v in out)
         expect(mean.shape == (2,) and cov.shape == (2, 2), name,
                f"got mean of shape {tuple(mean.shape)} and cov of shape {tuple(cov.shape)}, expected (2,) and (2, 2)")
@@ -48,7 +52,8 @@ def check_product_of_gaussians(fn, trials=20, seed=0):
                 hint = " Hint: a product adds precisions (inverse covariances), not covariances."
             elif torch.allclose(mean, (w1 * mu1 + w2 * mu2) / (w1 + w2), atol=1e-4):
                 hint = " Hint: the mean is precision-weighted: Λ⁻¹(w1 Σ1⁻¹ μ1 + w2 Σ2⁻¹ μ2), not a plain average."
-            elif i >= trials // 2 and torch.allclose(cov, reference_product_of_gaussians(mu1, cov1, mu2, cov2)[1], atol=1e-4):
+            elif i >= trials // 2 and torch.allclose(cov, reference_product_of_gaussians(mu1, cov1, mu2, cov2)[1],
+                                                     atol=1e-4):
                 hint = " Hint: the weights w1, w2 multiply each precision: N^w has precision w Σ⁻¹."
             raise ExerciseError(f"exercise '{name}': trial {i} (w = {w1:.2f}, {w2:.2f}) differs from the closed form "
                                 f"by up to {err:.3g}.{hint}")
@@ -74,11 +79,13 @@ def check_composed_eps(fn, seed=0):
             want = toy2d.composed_eps(eps_fns, weights)(x, t)
             got = composed(x.clone(), t)
             expect(torch.is_tensor(got) and got.shape == want.shape, name,
-                   f"case {k}: expected a tensor of shape {tuple(want.shape)}, got {getattr(got, 'shape', type(got).__name__)}")
+                   f"case {k}: expected a tensor of shape {tuple(want.shape)}, "
+                   f"got {getattr(got, 'shape', type(got).__name__)}")
             if not torch.allclose(got, want, atol=1e-5):
                 hint = ""
                 if torch.allclose(got, want / sum(weights), atol=1e-5):
                     hint = " Hint: do not normalize by Σ w_i; the weights are exponents of the product."
-                raise ExerciseError(f"exercise '{name}': case {k} ({len(eps_fns)} models, weights {weights}) at t = {t} "
+                raise ExerciseError(f"exercise '{name}': case {k} ({len(eps_fns)} models, weights {weights}) "
+                                    f"at t = {t} "
                                     f"differs from Σ w_i ε_i(x, t).{hint}")
     return passed(name, f"{len(cases)} compositions (1 to 3 models, weights summing to more, less and exactly 1) match")

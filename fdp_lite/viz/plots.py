@@ -103,6 +103,10 @@ class Figure:
 
         return self._apply(op)
 
+    def log_scalar(self, name, value, step):
+        """Stream one value into series `name` at `step` (what `fdp_lite.train.fit(figure=...)` calls)."""
+        return log_scalar(self, name, value, step)
+
     def columns(self, entity, steps, columns):
         """Send many rows at once: `columns` (e.g. rr.Scalars.columns(...)) at the given steps."""
         steps = np.asarray(steps, dtype=np.int64)
@@ -198,11 +202,13 @@ def points2d(name, clouds, radii=None):
     fig = Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
     arrays = {label: _as_array(xy, f"clouds[{label!r}]", ndim=2, cols=2) for label, xy in clouds.items()}
     if radii is None:  # about 1/200 of the plot's size
-        span = np.ptp(np.concatenate(list(arrays.values())), axis=0).max() if any(len(a) for a in arrays.values()) else 1.0
+        nonempty = any(len(a) for a in arrays.values())
+        span = np.ptp(np.concatenate(list(arrays.values())), axis=0).max() if nonempty else 1.0
         radii = 0.005 * (span if span > 0 else 1.0)
     for i, (label, xy) in enumerate(arrays.items()):
         # drawn with y negated: rerun's 2D view points y down, like an image; a plot points it up
-        fig.log(_slug(label), rr.Points2D(xy * [1.0, -1.0], radii=radii, colors=[PALETTE[i % len(PALETTE)]]), static=True)
+        fig.log(_slug(label), rr.Points2D(xy * [1.0, -1.0], radii=radii, colors=[PALETTE[i % len(PALETTE)]]),
+                static=True)
     return fig
 
 
@@ -227,7 +233,8 @@ def heatmap(name, grid, extent=None):
     fig.log("image", rr.Image(colormap(grid, lo, hi), magnification_filter="Nearest"), static=True)
     note = f"value range: {lo:.4g} (dark purple) to {hi:.4g} (yellow)\nshape: {grid.shape[0]} x {grid.shape[1]}"
     if extent is not None:
-        note += f"\nx: {extent[0]:.4g} .. {extent[1]:.4g} (left to right)\ny: {extent[2]:.4g} .. {extent[3]:.4g} (bottom to top)"
+        note += (f"\nx: {extent[0]:.4g} .. {extent[1]:.4g} (left to right)"
+                 f"\ny: {extent[2]:.4g} .. {extent[3]:.4g} (bottom to top)")
     fig.log("info", rr.TextDocument(note), static=True)
     return fig
 
@@ -288,3 +295,46 @@ def _slug(text):
     """A safe entity path / file name part: letters, digits, '_', '-', '.'; '/' kept as a separator."""
     parts = [re.sub(r"[^A-Za-z0-9_.-]+", "_", p).strip("_") or "_" for p in str(text).split("/")]
     return "/".join(parts)
+
+
+def smooth(values, width):
+    """Moving average of `width` consecutive values, each placed at its window's last step.
+
+    Returns (steps, means), two arrays of len(values) - width + 1, ready for
+    `scalars(name, {label: means}, steps={label: steps})`. `width` is clamped to [1, len(values)].
+    """
+    values = _as_array(values, "values", ndim=1)
+    if len(values) == 0:
+        raise ValueError("values: got an empty sequence, expected at least one value")
+    if isinstance(width, bool) or not isinstance(width, (int, np.integer)):
+        raise ValueError(f"width: got {width!r}, expected an integer (clamped to [1, len(values)])")
+    width = max(1, min(int(width), len(values)))
+    means = np.convolve(values, np.ones(width) / width, mode="valid")
+    return np.arange(width - 1, len(values)), means
+
+
+def panels(groups, dx=1.6, dy=1.6):
+    """Point clouds laid out side by side in a grid, for one `points2d` figure.
+
+    `groups` maps label -> a list (or tuple) of (N, 2) clouds, one per row; a single array or
+    tensor is one row, and None leaves a cell empty. Label j's clouds form column j: row i is
+    shifted by (j·dx, -i·dy), so rows go down the picture. Returns label -> one (M, 2) array of
+    all its shifted clouds:
+
+        plots.points2d("samples", plots.panels({"exact": [a, b], "model": [c, d]}, dx=1.5)).show()
+    """
+    if not isinstance(groups, dict) or not groups:
+        raise ValueError(f"groups: got {type(groups).__name__}, "
+                         "expected a non-empty dict label -> list of (N, 2) clouds")
+    for name, v in (("dx", dx), ("dy", dy)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{name}: got {v!r}, expected a positive number")
+    out = {}
+    for j, (label, rows) in enumerate(groups.items()):
+        rows = list(rows) if isinstance(rows, (list, tuple)) else [rows]
+        if not rows:
+            raise ValueError(f"groups[{label!r}]: got an empty list, expected at least one (N, 2) cloud")
+        shifted = [_as_array(xy, f"groups[{label!r}][{i}]", ndim=2, cols=2) + [j * dx, -i * dy]
+                   for i, xy in enumerate(rows) if xy is not None]
+        out[label] = np.concatenate(shifted) if shifted else np.zeros((0, 2))
+    return out
