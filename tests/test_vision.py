@@ -115,7 +115,7 @@ def test_checkpoint_round_trip_with_the_image_encoder(tmp_path, kind):
         for p in policy.image_encoder.parameters():
             p.add_(0.1 * torch.randn_like(p))
     loaded = load_checkpoint(save_checkpoint(tmp_path / "img.pt", policy), kind=kind)
-    assert loaded.config == CFG and loaded.config.image_shape == IMG  # the list in the file is a tuple again
+    assert loaded.config == policy.config and loaded.config.image_shape == IMG  # the list in the file is a tuple again
     b = colour_batch(3, torch.Generator().manual_seed(1))
     policy.eval()
     assert torch.allclose(loaded.features(b["obs"], b["image"]), policy.features(b["obs"], b["image"]))
@@ -138,7 +138,7 @@ def test_evaluator_keeps_an_image_history():
     cfg = CFG.replace(obs_dim=env.obs_dim, action_dim=env.action_dim)
     agent = PolicyAgent(make_policy("dp", cfg))
     agent.check(env, "cube-red")
-    agent.reset(0, env, obs)
+    agent.reset(0, env, obs, 0)
     actions = agent.plan([0], {0: env})
     assert actions.shape == (1, cfg.n_action_steps, env.action_dim)
     agent.observe(0, env.step(actions[0, 0])[0])
