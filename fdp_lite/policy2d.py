@@ -17,9 +17,9 @@ import torch
 
 from . import tasks2d
 from .policies import PolicyConfig
-from .tasks2d import _obs_value
+from .tasks2d import check_obs_value
 from .toy2d import energy_distance
-from .toy2d.checks import _count, _points
+from .toy2d.checks import as_points, check_count
 
 __all__ = ["points_batch_fn", "policy_eps_fn", "task_config", "energy_scores"]
 
@@ -30,8 +30,8 @@ __all__ = ["points_batch_fn", "policy_eps_fn", "task_config", "energy_scores"]
 def points_batch_fn(points, batch_size):
     """batch_fn(generator) for `fdp_lite.train.fit`: random rows of `points` (N, 2) as a policy batch
     {"obs": (B, 1, 0), "action": (B, 1, 2)} (no observation, a chunk of one action)."""
-    points = _points(points, "points")
-    batch_size = _count(batch_size, "batch_size")
+    points = as_points(points, "points")
+    batch_size = check_count(batch_size, "batch_size")
 
     def batch_fn(generator):
         idx = torch.randint(0, points.shape[0], (batch_size,), generator=generator)
@@ -78,10 +78,10 @@ def energy_scores(policy, grid=None, n=256, seed=0, **sample_options):
     Returns {"grid": [c...], "per_obs": [energy distance per c], "mean": their mean}. The energy
     distance (`fdp_lite.toy2d.energy_distance`, unbiased) is 0 in expectation for a perfect policy.
     """
-    grid = tasks2d.obs_grid(8) if grid is None else [_obs_value(c, f"grid[{i}]") for i, c in enumerate(grid)]
+    grid = tasks2d.obs_grid(8) if grid is None else [check_obs_value(c, f"grid[{i}]") for i, c in enumerate(grid)]
     if not grid:
         raise ValueError("grid: got an empty sequence, expected at least one observation c in [-1, 1]")
-    n = _count(n)
+    n = check_count(n)
     if n < 2:
         raise ValueError(f"n: got {n}, expected at least 2 samples per observation")
     has_sample = hasattr(policy, "sample") and hasattr(policy, "config")

@@ -28,7 +28,7 @@ import math
 
 import torch
 
-from .toy2d.checks import _count
+from .toy2d.checks import check_count
 
 OBS_DIM = 1  # Do: the observation is one number c
 ACTION_DIM = 2  # Da: the action is a point in the plane
@@ -49,7 +49,7 @@ def _generator(generator, name="generator"):
     return generator
 
 
-def _obs_value(obs_value, name="obs_value"):
+def check_obs_value(obs_value, name="obs_value"):
     """One observation c as a float: a number, or a tensor/array with one element of shape
     (), (1,), (1, 1) or (1, 1, 1) (the (To=1, Do=1) observation of one sample, with or without batch)."""
     if isinstance(obs_value, bool):
@@ -76,12 +76,12 @@ def _obs_value(obs_value, name="obs_value"):
 # ----------------------------------------------------------------------------------------------
 def regime(obs_value):
     """'ring' for c < 0, 'pair' for c ≥ 0."""
-    return "ring" if _obs_value(obs_value) < 0 else "pair"
+    return "ring" if check_obs_value(obs_value) < 0 else "pair"
 
 
 def modes(obs_value):
     """The mode centres of p(a | c): a (4, 2) tensor in the ring regime, (2, 2) in the pair regime."""
-    c = _obs_value(obs_value)
+    c = check_obs_value(obs_value)
     if c < 0:
         angle = math.pi / 4 * (c + 1) + torch.arange(4, dtype=torch.float64) * (math.pi / 2)
         return (RADIUS * torch.stack([angle.cos(), angle.sin()], dim=1)).float()
@@ -112,15 +112,15 @@ def sample(n, generator=None):
 
     Returns obs (n, To=1, Do=1) and action (n, H=1, Da=2), float32.
     """
-    n, generator = _count(n), _generator(generator)
+    n, generator = check_count(n), _generator(generator)
     c = 2 * torch.rand(n, generator=generator) - 1
     return c.view(n, 1, 1), _draw(c, generator).view(n, 1, 2)
 
 
 def sample_given(obs_value, n, generator=None):
     """n exact samples of p(a | c) for one observation c, as points (n, 2)."""
-    c = _obs_value(obs_value)
-    n, generator = _count(n), _generator(generator)
+    c = check_obs_value(obs_value)
+    n, generator = check_count(n), _generator(generator)
     return _draw(torch.full((n,), c), generator)
 
 
@@ -128,8 +128,8 @@ def gaussian_baseline(obs_value, n, generator=None):
     """n samples of the single Gaussian with the mean and covariance of p(a | c): (n, 2).
 
     A unimodal policy at its best; any model of the modes should beat it."""
-    c = _obs_value(obs_value)
-    n, generator = _count(n), _generator(generator)
+    c = check_obs_value(obs_value)
+    n, generator = check_count(n), _generator(generator)
     m = modes(c).double()
     mean = m.mean(0)
     d = m - mean
@@ -142,22 +142,22 @@ def obs_tensor(values, repeat=1):
     """A batch of observations (len(values)·repeat, To=1, Do=1) from numbers c, each repeated `repeat` times."""
     if isinstance(values, (int, float)) and not isinstance(values, bool):
         values = [values]
-    cs = [_obs_value(v, f"values[{i}]") for i, v in enumerate(values)]
+    cs = [check_obs_value(v, f"values[{i}]") for i, v in enumerate(values)]
     if not cs:
         raise ValueError("values: got an empty sequence, expected at least one observation c in [-1, 1]")
-    repeat = _count(repeat, "repeat")
+    repeat = check_count(repeat, "repeat")
     return torch.tensor(cs, dtype=torch.float32).repeat_interleave(repeat).view(-1, 1, 1)
 
 
 def obs_grid(n=8):
     """n observations: the centres of n equal cells of [-1, 1] (for n = 8: ±0.125, ±0.375, ...)."""
-    n = _count(n)
+    n = check_count(n)
     return [-1 + (2 * i + 1) / n for i in range(n)]
 
 
 def batch_fn(batch_size=256):
     """A `batch_fn(generator) -> {"obs", "action"}` for `fdp_lite.train.fit`, drawing fresh samples each step."""
-    batch_size = _count(batch_size, "batch_size")
+    batch_size = check_count(batch_size, "batch_size")
 
     def draw(generator=None):
         obs, action = sample(batch_size, generator)

@@ -6,7 +6,7 @@ project's style: `name: got X, expected Y`.
 import torch
 
 
-def _points(x, name, dim=2):
+def as_points(x, name, dim=2):
     """`x` as a float tensor of shape (N, dim), or a ValueError naming `name`."""
     if not torch.is_tensor(x):
         raise ValueError(f"{name}: got {type(x).__name__}, expected a torch tensor of shape (N, {dim})")
@@ -17,14 +17,14 @@ def _points(x, name, dim=2):
     return x if x.is_floating_point() else x.float()
 
 
-def _count(n, name="n"):
+def check_count(n, name="n"):
     """`n` if it is an integer >= 1 (not a bool), else a ValueError naming `name`."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"{name}: got {n!r}, expected an integer >= 1")
     return n
 
 
-def _weights(weights, k, name="weights"):
+def check_weights(weights, k, name="weights"):
     """`k` weights as floats (all 1.0 when `weights` is None), else a ValueError naming `name`."""
     if weights is None:
         return [1.0] * k

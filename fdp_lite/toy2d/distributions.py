@@ -13,7 +13,7 @@ import math
 
 import torch
 
-from .checks import _count, _points, _weights
+from .checks import as_points, check_count, check_weights
 
 LOG_2PI = math.log(2 * math.pi)
 
@@ -40,7 +40,7 @@ class Distribution2D:
 
     def score(self, x):
         """∇_x log p(x) (autograd of `log_prob`)."""
-        x = _points(x, "x").detach().requires_grad_(True)
+        x = as_points(x, "x").detach().requires_grad_(True)
         with torch.enable_grad():
             (g,) = torch.autograd.grad(self.log_prob(x).sum(), x)
         return g
@@ -107,7 +107,7 @@ class GaussianMixture(Distribution2D):
         return f"GaussianMixture(K={len(self.weights)})"
 
     def sample(self, n, generator=None):
-        n = _count(n)
+        n = check_count(n)
         comp = torch.multinomial(self.weights, n, replacement=True, generator=generator)
         z = torch.randn(n, 2, generator=generator)
         return self.means[comp] + torch.einsum("nij,nj->ni", self._chol[comp], z)
@@ -118,12 +118,12 @@ class GaussianMixture(Distribution2D):
         return -0.5 * (m + self._logdet + 2 * LOG_2PI) + self.weights.clamp_min(1e-38).log()
 
     def log_prob(self, x):
-        x = _points(x, "x")
+        x = as_points(x, "x")
         return torch.logsumexp(self._component_log_probs(x), dim=1)
 
     def score(self, x):
         """Analytic: Σ_k r_k(x) Σ_k⁻¹ (μ_k - x), with responsibilities r_k."""
-        x = _points(x, "x")
+        x = as_points(x, "x")
         r = torch.softmax(self._component_log_probs(x), dim=1)  # (N, K)
         d = self.means[None] - x[:, None, :]
         return torch.einsum("nk,kij,nkj->ni", r, self._prec, d)
@@ -180,7 +180,7 @@ def diagonal_gaussian(mean=(0.0, 0.0), stds=(1.0, 1.0)):
 
 def ring_of_gaussians(n_modes=8, radius=0.5, std=0.03):
     """`n_modes` equal Gaussians evenly spaced on a circle (Du et al.'s 2D demo: 8, radius 0.5, std 0.03)."""
-    _count(n_modes, "n_modes")
+    check_count(n_modes, "n_modes")
     angles = torch.arange(n_modes, dtype=torch.float64) * (2 * math.pi / n_modes)
     means = radius * torch.stack([angles.cos(), angles.sin()], dim=1)
     return GaussianMixture(means.float(), stds=torch.full((n_modes,), float(std)))
@@ -211,13 +211,13 @@ class Bar(Distribution2D):
         return f"Bar(half_width={self.half_width:.4g}, half_height={self.half_height:.4g}, smooth={self.smooth:.4g})"
 
     def sample(self, n, generator=None):
-        n = _count(n)
+        n = check_count(n)
         u = 2 * torch.rand(n, 2, generator=generator) - 1
         u = u * torch.tensor([self.half_width, self.half_height])
         return u + self.smooth * torch.randn(n, 2, generator=generator)
 
     def log_prob(self, x):
-        x = _points(x, "x")
+        x = as_points(x, "x")
         return (_log_smoothed_box(x[:, 0], self.half_width, self.smooth)
                 + _log_smoothed_box(x[:, 1], self.half_height, self.smooth))
 
@@ -239,7 +239,7 @@ def product_of_gaussians(gaussians, weights=None):
     for i, g in enumerate(gaussians):
         if not isinstance(g, Gaussian):
             raise ValueError(f"gaussians[{i}]: got {type(g).__name__}, expected a toy2d.Gaussian")
-    weights = _weights(weights, len(gaussians))
+    weights = check_weights(weights, len(gaussians))
     prec = sum(w * g._prec[0].double() for w, g in zip(weights, gaussians))
     h = sum(w * g._prec[0].double() @ g.means[0].double() for w, g in zip(weights, gaussians))
     cov = torch.linalg.inv(prec)

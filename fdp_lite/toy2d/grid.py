@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .checks import _count, _weights
+from .checks import check_count, check_weights
 from .distributions import Distribution2D
 
 __all__ = ["GridDensity", "product_on_grid", "sample_grid", "diffuse_grid", "total_variation"]
@@ -82,8 +82,8 @@ def product_on_grid(log_probs, lim=1.2, n=400, weights=None):
         got = "an empty list" if not fns else f"a list holding {type(bad).__name__}"
         raise ValueError(f"log_probs: got {got}, expected a non-empty list of callables (N, 2) -> (N,) "
                          "or Distribution2D objects")
-    weights = _weights(weights, len(fns))
-    n = _count(n)
+    weights = check_weights(weights, len(fns))
+    n = check_count(n)
     if n < 2:
         raise ValueError(f"n: got {n}, expected at least 2 cells per side")
     ext = _extent(lim)
@@ -107,7 +107,7 @@ def sample_grid(density_grid, n, generator=None):
     if not isinstance(density_grid, GridDensity):
         raise ValueError(f"density_grid: got {type(density_grid).__name__}, "
                          "expected a GridDensity (from product_on_grid)")
-    n = _count(n)
+    n = check_count(n)
     p = density_grid.probs().reshape(-1).double()
     idx = torch.multinomial(p, n, replacement=True, generator=generator)
     nx = len(density_grid.xs)
@@ -131,7 +131,7 @@ def diffuse_grid(density_grid, alpha_bar, lim=None, n=None):
     if not 0 < ab <= 1:
         raise ValueError(f"alpha_bar: got {alpha_bar!r}, expected a number in (0, 1]")
     ext = density_grid.extent if lim is None else _extent(lim)
-    n = len(density_grid.xs) if n is None else _count(n)
+    n = len(density_grid.xs) if n is None else check_count(n)
     hx, hy = (ext[1] - ext[0]) / n, (ext[3] - ext[2]) / n
     xs = ext[0] + hx * (torch.arange(n, dtype=torch.float64) + 0.5)
     ys = ext[2] + hy * (torch.arange(n, dtype=torch.float64) + 0.5)

@@ -14,7 +14,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ..diffusion import NoiseSchedule
-from .checks import _count, _weights
+from .checks import check_count, check_weights
 
 __all__ = ["composed_eps", "composed_energy", "score_from_eps", "constant_steps", "sigma2_steps", "ula_step",
            "mala_step", "sample_with_corrector"]
@@ -27,14 +27,14 @@ def composed_eps(eps_fns, weights=None):
         bad = next((f for f in eps_fns if not callable(f)), None)
         got = "an empty list" if not eps_fns else f"a list holding {type(bad).__name__}"
         raise ValueError(f"eps_fns: got {got}, expected a non-empty list of callables eps_fn(x, t) -> eps")
-    weights = _weights(weights, len(eps_fns))
+    weights = check_weights(weights, len(eps_fns))
     return lambda x, t: sum(w * f(x, t) for w, f in zip(weights, eps_fns))
 
 
 def composed_energy(dists, schedule, weights=None):
     """energy_fn(x, t) = -Σ_i w_i log q_t^i(x) for exact `Distribution2D`s (MALA needs an energy)."""
     dists = list(dists)
-    weights = _weights(weights, len(dists))
+    weights = check_weights(weights, len(dists))
     return lambda x, t: -sum(w * d.diffused_at(t, schedule).log_prob(x) for w, d in zip(weights, dists))
 
 
@@ -122,7 +122,7 @@ def sample_with_corrector(eps_fn, schedule, n, sampler="ddpm", num_steps=None, c
                          "MALA needs an energy, not only ε")
     if sampler not in ("ddpm", "ddim"):
         raise ValueError(f"sampler: got {sampler!r}, expected 'ddpm' or 'ddim'")
-    n, dim = _count(n), _count(dim, "dim")
+    n, dim = check_count(n), check_count(dim, "dim")
     levels = len(schedule.timesteps(num_steps))  # checks num_steps before anything is drawn
     accepted, proposed = 0, 0
 

@@ -5,7 +5,7 @@
 """
 import torch
 
-from .checks import _points
+from .checks import as_points
 
 __all__ = ["energy_distance", "mmd", "nearest_mode_spread", "fraction_near"]
 
@@ -29,8 +29,8 @@ def energy_distance(x, y, unbiased=True):
     its expectation is 0 for two samples of one distribution, so it can come out slightly negative.
     Computed in float64, in chunks, with no randomness: the same inputs give the same number.
     """
-    x = _points(x, "x").double()
-    y = _points(y, "y").double()
+    x = as_points(x, "x").double()
+    y = as_points(y, "y").double()
     if unbiased and (x.shape[0] < 2 or y.shape[0] < 2):
         raise ValueError(f"x, y: got {x.shape[0]} and {y.shape[0]} points, "
                          "expected at least 2 each for the unbiased estimate")
@@ -43,8 +43,8 @@ def energy_distance(x, y, unbiased=True):
 
 def mmd(x, y, bandwidths=(0.02, 0.05, 0.1, 0.2, 0.5)):
     """Squared maximum mean discrepancy with a sum of Gaussian kernels exp(-|a-b|²/2h²), unbiased."""
-    x = _points(x, "x").double()
-    y = _points(y, "y").double()
+    x = as_points(x, "x").double()
+    y = as_points(y, "y").double()
     bandwidths = [float(h) for h in bandwidths]
     if not bandwidths or min(bandwidths) <= 0:
         raise ValueError(f"bandwidths: got {bandwidths}, expected a non-empty list of positive numbers")
@@ -60,8 +60,8 @@ def nearest_mode_spread(x, modes, within=None):
     With `within`, only points closer than that to some mode count (the width of the modes, not
     the stragglers between them); see `fraction_near` for how many those are.
     """
-    x = _points(x, "x")
-    modes = _points(torch.as_tensor(modes, dtype=torch.float32), "modes")
+    x = as_points(x, "x")
+    modes = as_points(torch.as_tensor(modes, dtype=torch.float32), "modes")
     d = torch.cdist(x, modes).min(dim=1).values
     if within is not None:
         d = d[d < within]
@@ -72,6 +72,6 @@ def nearest_mode_spread(x, modes, within=None):
 
 def fraction_near(x, modes, radius):
     """The fraction of points within `radius` of some mode."""
-    x = _points(x, "x")
-    modes = _points(torch.as_tensor(modes, dtype=torch.float32), "modes")
+    x = as_points(x, "x")
+    modes = as_points(torch.as_tensor(modes, dtype=torch.float32), "modes")
     return float((torch.cdist(x, modes).min(dim=1).values < radius).float().mean())
