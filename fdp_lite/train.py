@@ -53,7 +53,8 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
     opt = torch.optim.AdamW(params, lr=lr, betas=betas, weight_decay=weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, steps, max(1, warmup)))
     ema = copy.deepcopy(model).eval().requires_grad_(False)
-    pairs = [(e, p) for e, p in zip(ema.parameters(), model.parameters())]
+    trained = {id(p) for p in params}  # the EMA follows only what trains: the rest stays bit for bit as it was
+    pairs = [(e, p) for e, p in zip(ema.parameters(), model.parameters()) if id(p) in trained]
     result = FitResult(model, ema)
     start = time.perf_counter()
     model.train()

@@ -35,6 +35,7 @@ class PolicyConfig:
     num_inference_steps: int = 10
     # FDP
     num_components: int = 4
+    added_components: int = 0  # of the K, how many were added by upcycling (fdp_lite.adapt): a network of their own
     router_mode: str = "softmax"
     router_hidden: int = 256
     learn_temperature: bool = True
@@ -60,6 +61,10 @@ class PolicyConfig:
             raise ValueError(f"obs_dim: got {self.obs_dim!r}, expected an integer >= 0")
         if not isinstance(self.num_components, int) or self.num_components < 1:
             raise ValueError(f"num_components: got {self.num_components!r}, expected an integer K >= 1")
+        if isinstance(self.added_components, bool) or not isinstance(self.added_components, int) or \
+                not 0 <= self.added_components < self.num_components:
+            raise ValueError(f"added_components: got {self.added_components!r}, expected an integer in "
+                             f"[0, num_components={self.num_components})")
         if self.router_mode not in ROUTER_MODES:
             raise ValueError(f"router_mode: got {self.router_mode!r}, expected one of {ROUTER_MODES}")
         if self.net not in NETS:

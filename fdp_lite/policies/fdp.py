@@ -32,9 +32,12 @@ class Router(nn.Module):
         self.net = nn.Sequential(nn.Linear(in_dim, hidden), nn.Mish(), nn.Linear(hidden, num_components))
         self.temperature = nn.Parameter(torch.zeros(())) if learn_temperature else None
 
+    def divisor(self):
+        """What the logits are divided by: softplus(T) + 0.01 with a learned temperature, else 1."""
+        return F.softplus(self.temperature) + 0.01 if self.temperature is not None else 1.0
+
     def logits(self, features):
-        z = self.net(features)
-        return z / (F.softplus(self.temperature) + 0.01) if self.temperature is not None else z
+        return self.net(features) / self.divisor()
 
     def forward(self, features, mask=None):
         z = self.logits(features)
@@ -55,20 +58,26 @@ class FactorizedDiffusionPolicy(Policy):
     def __init__(self, config):
         super().__init__(config)
         c = config
-        self.components = self.make_denoiser(members=c.num_components)
+        self.components = self.make_denoiser(members=c.num_components - c.added_components)
+        # components added by upcycling are a network of their own, so the original ones can stay frozen
+        self.added = self.make_denoiser(members=c.added_components) if c.added_components else None
         self.router = Router(self.cond_dim, c.num_components, c.router_hidden, c.router_mode, c.learn_temperature)
 
     @property
     def num_components(self):
-        return self.components.members
+        return self.components.members + (self.added.members if self.added is not None else 0)
 
     def weights(self, obs, mask=None, image=None):
         """Router weights (B, K) for raw observations (B, To, Do) (and images, if the policy uses them)."""
         return self.router(self.features(self.check_obs(obs), image), mask)
 
     def component_outputs(self, x, t, cond):
-        """Every component's output (ε or x0, as config.prediction says): (K, B, H, Da), one batched call."""
-        return self.run_denoiser(self.components, x, t, cond)
+        """Every component's output (ε or x0, as config.prediction says): (K, B, H, Da), one batched
+        call (two when components were added by upcycling: the original ones, then the added ones)."""
+        out = self.run_denoiser(self.components, x, t, cond)
+        if self.added is None:
+            return out
+        return torch.cat([out, self.run_denoiser(self.added, x, t, cond)])
 
     def component_eps(self, x, t, cond):
         """ε of every component: (K, B, H, Da), in one batched call (from x0_i for "sample" prediction)."""

@@ -1,0 +1,108 @@
+"""Upcycling and the adaptation strategies' parameter sets (fdp_lite.adapt)."""
+import pytest
+import torch
+
+from fdp_lite.adapt import STRATEGIES, trainable_parameters, upcycle
+from fdp_lite.checkpoint import load_checkpoint, save_checkpoint
+from fdp_lite.policies import PolicyConfig, make_policy
+from fdp_lite.train import fit
+
+CFG = PolicyConfig(obs_dim=5, action_dim=3, width=32, depth=2, step_dim=16, unet_dims=(16, 32), router_hidden=32,
+                   num_components=3)
+
+
+def trained_fdp(cfg=CFG, seed=0):
+    torch.manual_seed(seed)
+    policy = make_policy("fdp", cfg).eval()
+    # a router that says something (raw weights near 1/K each, as a trained raw router's), a fitted normalizer
+    with torch.no_grad():
+        for p in policy.router.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+        if cfg.router_mode == "raw":
+            last = policy.router.net[2]
+            last.weight.mul_(0.05)
+            last.bias.copy_(1 / cfg.num_components + 0.1 * torch.randn_like(last.bias))
+    g = torch.Generator().manual_seed(seed)
+    policy.normalizer.fit(obs=torch.randn(64, 5, generator=g) * 2, action=torch.randn(64, 3, generator=g) + 1)
+    return policy
+
+
+def obs(b=6, seed=1):
+    return torch.randn(b, 2, 5, generator=torch.Generator().manual_seed(seed)) * 2
+
+
+def batch_fn(g):
+    return {"obs": torch.randn(16, 2, 5, generator=g), "action": torch.rand(16, 16, 3, generator=g) * 2 - 1}
+
+
+@pytest.mark.parametrize("net,mode,prediction", [("mlp", "softmax", "epsilon"), ("mlp", "raw", "sample"),
+                                                 ("unet", "softmax", "sample")])
+def test_upcycling_preserves_the_function(net, mode, prediction):
+    old = trained_fdp(CFG.replace(net=net, router_mode=mode, prediction=prediction))
+    new = upcycle(old, source=1)
+    assert new.num_components == 4 and new.config.added_components == 1
+    o = obs()
+    w_old, w_new = old.weights(o), new.weights(o)
+    assert torch.allclose(w_new[:, [0, 2]], w_old[:, [0, 2]], atol=1e-6)  # the others keep their weight
+    assert torch.allclose(w_new[:, 1], w_old[:, 1] / 2, atol=1e-6) and torch.allclose(w_new[:, 3], w_new[:, 1])
+    for sampler, steps in (("ddim", 10), ("ddpm", 20)):
+        a = old.sample(o, sampler=sampler, num_steps=steps, generator=torch.Generator().manual_seed(3))
+        b = new.sample(o, sampler=sampler, num_steps=steps, generator=torch.Generator().manual_seed(3))
+        assert torch.allclose(a, b, atol=1e-5), float((a - b).abs().max())
+
+
+def test_upcycling_twice_and_through_a_checkpoint(tmp_path):
+    old = trained_fdp()
+    twice = upcycle(upcycle(old, source=0), source=3)  # copy the added component once more
+    assert twice.num_components == 5 and twice.config.added_components == 2 and twice.added.members == 2
+    back = load_checkpoint(save_checkpoint(tmp_path / "up.pt", twice), kind="fdp")
+    o = obs()
+    g = lambda: torch.Generator().manual_seed(4)  # noqa: E731
+    assert torch.allclose(back.sample(o, generator=g()), old.sample(o, generator=g()), atol=1e-5)
+
+
+def test_new_module_trains_only_the_added_component_and_the_router():
+    old = trained_fdp()
+    new = upcycle(old, source=2).train()
+    params = trainable_parameters(new, "new_module")
+    assert {id(p) for p in params} == {id(p) for p in [*new.added.parameters(), *new.router.parameters()]}
+    before = {k: v.clone() for k, v in new.state_dict().items()}
+    result = fit(new, batch_fn, 5, params=params, progress=False)
+    after = result.ema.state_dict()
+    for name, value in before.items():  # the original components (and the normalizer) bit for bit
+        if name.startswith(("components.", "normalizer.")):
+            assert torch.equal(after[name], value), name
+    assert not torch.equal(after["added.out.weight"], before["added.out.weight"])  # the copy did train
+    assert not torch.equal(after["router.net.2.weight"], before["router.net.2.weight"])
+
+
+def test_strategies_choose_their_parameters():
+    fdp = trained_fdp()
+    n = lambda ps: sum(p.numel() for p in ps)  # noqa: E731
+    assert n(trainable_parameters(fdp, "full")) == fdp.num_params()
+    assert n(trainable_parameters(fdp, "router")) == sum(p.numel() for p in fdp.router.parameters())
+    film = fdp.components.film
+    assert n(trainable_parameters(fdp, "router_encoder")) == n(fdp.router.parameters()) + n(film.parameters())
+    sdp = make_policy("sdp", CFG)
+    gates = n(sdp.denoiser.gates.parameters())
+    assert n(trainable_parameters(sdp, "router")) == gates
+    assert n(trainable_parameters(sdp, "router_encoder")) == gates + n(sdp.denoiser.film.parameters())
+    assert set(STRATEGIES) == {"full", "router", "router_encoder", "new_module"}
+
+
+def test_bad_adaptation_requests_are_clear_errors():
+    dp = make_policy("dp", CFG)
+    with pytest.raises(ValueError, match=r"policy: got a 'dp' policy, expected an FDP"):
+        upcycle(dp)
+    with pytest.raises(ValueError, match=r"strategy: got 'router' for a 'dp' policy, expected 'full'"):
+        trainable_parameters(dp, "router")
+    with pytest.raises(ValueError, match=r"strategy: got 'new_module' for a 'fdp' policy with no added component"):
+        trainable_parameters(trained_fdp(), "new_module")
+    with pytest.raises(ValueError, match=r"strategy: got 'lora', expected one of full, router"):
+        trainable_parameters(trained_fdp(), "lora")
+    with pytest.raises(ValueError, match=r"source: got 3, expected a component index in \[0, 3\)"):
+        upcycle(trained_fdp(), source=3)
+    with pytest.raises(ValueError, match=r"router_mode 'affine'"):
+        upcycle(trained_fdp(CFG.replace(router_mode="affine")))
+    with pytest.raises(ValueError, match=r"added_components: got 3, expected an integer in \[0, num_components=3\)"):
+        CFG.replace(added_components=3)
