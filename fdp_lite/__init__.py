@@ -6,7 +6,7 @@ those below; tests/test_layers.py checks it):
     core             budget, paths, report, diffusion, nets, normalizer
     policies         policies (DP, FDP, SDP-style, MoDE-style), checkpoint
     worlds and data  toy2d, tasks2d, envs (the arm tasks), data (demonstrations, windows)
-    loops            train, evaluate, experiments, policy2d, bench, exercises
+    loops            train, evaluate, experiments, adapt, policy2d, bench, exercises
     pictures         viz (rerun plots, meshcat scenes and replays)
     face             cli (python -m fdp_lite ...), course (the course runner)
 """
