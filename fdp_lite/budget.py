@@ -44,9 +44,24 @@ def pick(fast, course, full, budget=None):
     """The value for the current (or given) budget."""
     return {"fast": fast, "course": course, "full": full}[check(budget or current())]
 
+# Adapting a pretrained arm policy to new tasks (`python -m fdp_lite adapt`): gradient steps, batch,
+# validation-MSE measurements. Not yet chosen on validation seeds: the adaptation study (issue 9) does that.
+ADAPT_BUDGET = {
+    "fast": dict(steps=20, batch=32, val_points=2),
+    "course": dict(steps=3000, batch=128, val_points=10),
+    "full": dict(steps=10000, batch=256, val_points=20),
+}
+
 
 def arm_row(name):
     """The ARM_BUDGET row called `name` (a budget or a named row), else a clear ValueError."""
     if name not in ARM_BUDGET:
         raise ValueError(f"budget: got {name!r}, expected one of {', '.join(ARM_BUDGET)}")
     return ARM_BUDGET[name]
+
+
+def adapt_row(name):
+    """The ADAPT_BUDGET row of budget `name`, else a clear ValueError."""
+    if name not in ADAPT_BUDGET:
+        raise ValueError(f"budget: got {name!r}, expected one of {', '.join(ADAPT_BUDGET)}")
+    return ADAPT_BUDGET[name]

@@ -1,4 +1,4 @@
-"""Command line: python -m fdp_lite {course, bench, tasks, collect, eval, render, train, reproduce}.
+"""Command line: python -m fdp_lite {course, bench, tasks, collect, eval, render, train, adapt, reproduce}.
 
 The face of the library: every subcommand's arguments are parsed and typed here, and each
 command calls the library function that does the work, then prints its result (a table, or
@@ -14,6 +14,7 @@ from .budget import BUDGETS, DEFAULT
 from .report import table
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
+STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adapt.STRATEGIES (checked by a test)
 EXPERIMENTS = ("arm-multitask", "arm-recipe")
 RESULTS = {"arm-multitask": "data/results/arm_multitask.json", "arm-recipe": "data/results/arm_recipe.json"}
 
@@ -92,6 +93,18 @@ def build_parser():
     p.add_argument("--out", default=None, help="checkpoint path (default build/checkpoints/arm_<policy>_s<seed>.pt)")
     p.add_argument("--demos", default=None,
                    help="folder of <task>.npz demonstrations (default: collect into build/demos)")
+    p.add_argument("--threads", type=at_least(1), default=1,
+                   help="torch CPU threads (small networks: 1 is fastest and steady)")
+    p = sub.add_parser("adapt", help="adapt a pretrained multitask arm policy to new tasks")
+    p.add_argument("--checkpoint", required=True, help="a pretrained multitask checkpoint (python -m fdp_lite train)")
+    p.add_argument("--strategy", required=True, choices=STRATEGIES)
+    p.add_argument("--tasks", type=task_list, default=None,
+                   help="comma-separated task names (default: the held-out split, cube-blue,place-high)")
+    p.add_argument("--demos", type=at_least(1), default=10, help="demonstrations per task")
+    p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
+    p.add_argument("--seed", type=at_least(0), default=0)
+    p.add_argument("--out", default=None,
+                   help="checkpoint path (default build/checkpoints/adapt_<policy>_<strategy>_s<seed>.pt)")
     p.add_argument("--threads", type=at_least(1), default=1,
                    help="torch CPU threads (small networks: 1 is fastest and steady)")
     p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
@@ -266,6 +279,23 @@ def train_command(args):
     return 0
 
 
+def adapt_command(args):
+    """Adapt a pretrained multitask policy to new tasks; prints its log's summary as JSON."""
+    import numpy as np
+    import torch
+
+    from .experiments import adapt_arm  # dm_control
+
+    torch.set_num_threads(args.threads)
+    log = adapt_arm(args.checkpoint, args.strategy, args.tasks, args.demos, args.budget, args.seed, args.out)
+    last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
+    keys = ("policy", "strategy", "tasks", "pretrain_tasks", "params", "trainable_params", "steps", "train_seconds",
+            "checkpoint")
+    print(json.dumps({k: log[k] for k in keys} | {"final_loss": float(np.mean(log["loss"][-50:])),
+                                                  "final_val_mse": last}, indent=1))
+    return 0
+
+
 def reproduce_command(args):
     """One of the paper's experiments, resumable; prints the table's summary."""
     import torch
@@ -291,4 +321,5 @@ def reproduce_command(args):
 
 
 COMMANDS = {"course": course_command, "bench": bench_command, "tasks": tasks_command, "collect": collect_command,
-            "eval": eval_command, "render": render_command, "train": train_command, "reproduce": reproduce_command}
+            "eval": eval_command, "render": render_command, "train": train_command, "adapt": adapt_command,
+            "reproduce": reproduce_command}

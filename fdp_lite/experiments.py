@@ -18,12 +18,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .budget import ARM_BUDGET, arm_row
+from .adapt import STRATEGIES, trainable_parameters, upcycle
+from .budget import ARM_BUDGET, adapt_row, arm_row
 from .budget import check as check_budget
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import SequenceDataset, concat, load_demos
 from .data.collection import collect
-from .envs import ACTION_SPACES, OBS_LAYOUT, TASKS, check_task, task_names
+from .envs import ACTION_SPACES, OBS_DIM, OBS_LAYOUT, TASKS, check_task, task_names
 from .evaluate import evaluate, wilson_interval
 from .normalizer import fit_normalizer
 from .paths import REPO, build_dir, repo_relative, write_json_atomic
@@ -61,6 +62,7 @@ ARM_RECIPE = dict(prediction="sample", action="joint_rel", obs="all", gripper="r
 BUDGET_KEYS = ("demos", "steps", "batch")  # recipe keys that override the budget row
 RECIPE_BEFORE_KEYS = dict(settle=0)  # what checkpoints trained before a recipe knob existed used
 LR = 1e-3
+ADAPT_LR = 1e-4  # fine-tuning a trained policy: a tenth of the pretraining rate (not yet tuned: issue 9)
 EVAL_SEED = 100_000  # evaluation episodes use env seeds from here on (demos use 0 .. demos-1)
 VAL_SEED = 50_000    # validation-seed episodes (the recipe study) use env seeds from here on
 VAL_FRACTION = 0.1
@@ -180,33 +182,105 @@ def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, pr
     torch.manual_seed(seed)
     policy = make_policy(kind, arm_config(kind, data.policy_sizes(), full_recipe, width))
     fit_normalizer(policy, data)
-    val_batch = None
-    if val_demos is not None:
-        val = SequenceDataset(val_demos, action_space=space)
-        rows = torch.randperm(len(val), generator=torch.Generator().manual_seed(0))[:256]
-        val_batch = val.gather(rows)
     log = {"tasks": names, "policy": kind, "budget": budget, "seed": seed, "params": policy.num_params(),
            "recipe": full_recipe, "demos_per_task": b["demos"],
            "config": policy.config.to_dict(), "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
            "steps": b["steps"], "batch": b["batch"], "lr": LR, "val_mse": []}
+    return _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, f"train {kind}",
+                         full_recipe["balance"], extra_keys=("tasks", "budget", "seed", "train_seconds", "steps",
+                                                             "batch", "recipe", "demos_per_task"))
+
+
+def _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, desc, balance, extra_keys, params=None):
+    """Train `policy` on the windows `data` (`b`: steps, batch, val_points; `params`: what trains,
+    default all), measuring validation MSE on `val_demos` along the way; write the EMA checkpoint
+    (with `extra_keys` of the log as its extra) and the log `<out>.log.json`. Returns the log."""
+    val_batch = None
+    if val_demos is not None:
+        val = SequenceDataset(val_demos, data.n_obs_steps, data.horizon, data.n_action_steps, data.action_space)
+        rows = torch.randperm(len(val), generator=torch.Generator().manual_seed(0))[:256]
+        val_batch = val.gather(rows)
 
     def validate(step, result):
         if val_batch is not None:
             log["val_mse"].append({"step": step, "epoch": round(step * b["batch"] / len(data), 2),
                                    "mse": round(validation_mse(result.ema, val_batch), 5)})
 
-    result = fit(policy, data.batch_fn(b["batch"], balance_tasks=full_recipe["balance"]), b["steps"], lr=LR,
-                 seed=seed, progress=progress, desc=f"train {kind}", callback=validate,
+    result = fit(policy, data.batch_fn(b["batch"], balance_tasks=balance), b["steps"], lr=log["lr"], params=params,
+                 seed=seed, progress=progress, desc=desc, callback=validate,
                  callback_every=max(1, b["steps"] // b["val_points"]))
     log["train_seconds"] = round(result.seconds, 1)
     log["loss"] = [round(x, 5) for x in result.losses]
-    save_checkpoint(out, result.ema, extra={k: log[k] for k in ("tasks", "budget", "seed", "train_seconds", "steps",
-                                                                 "batch", "recipe", "demos_per_task")})
+    save_checkpoint(out, result.ema, extra={k: log[k] for k in extra_keys})
     log["checkpoint"] = str(out)
     write_json_atomic(Path(str(out) + ".log.json"), log, indent=None)
     result.ema.train_log = log
     return log
+
+
+def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=0, out=None, progress=True):
+    """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
+    split) with `strategy` (fdp_lite.adapt.STRATEGIES), on `demos` demonstrations per task; sizes
+    from ADAPT_BUDGET[budget]. The normalizer stays the pretrained one (the frozen parts were
+    trained in its units). Writes the adapted checkpoint and `<out>.log.json`; returns the log."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
+    if isinstance(demos, bool) or not isinstance(demos, int) or demos < 1:
+        raise ValueError(f"demos: got {demos!r}, expected an integer >= 1")
+    b = {**adapt_row(budget)}
+    policy = load_checkpoint(checkpoint)
+    pretrained_on = _check_pretrained(policy, checkpoint)
+    if strategy == "new_module" and policy.kind != "fdp":
+        raise ValueError(f"strategy: got 'new_module' for a {policy.kind!r} checkpoint, expected an FDP "
+                         f"checkpoint (only FDP has components to add to)")
+    if strategy != "new_module":
+        trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
+    names, _ = _tasks(task_names("adapt") if tasks is None else tasks)
+    c = policy.config
+    settle = policy.extra.get("recipe", {}).get("settle", ARM_RECIPE["settle"])
+    train_demos, val_demos = split_episodes(concat([load_demos(p) for p in demo_paths(names, demos, None, progress,
+                                                                                          settle)]))
+    data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
+    source = None
+    if strategy == "new_module":
+        source = most_used_component(policy, data)
+        policy = upcycle(policy, source)
+    params = trainable_parameters(policy, strategy)
+    out = Path(out) if out else build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt"
+    log = {"tasks": names, "pretrain_tasks": pretrained_on, "adapted_from": repo_relative(checkpoint),
+           "policy": policy.kind, "strategy": strategy, "copied_component": source, "budget": budget, "seed": seed,
+           "params": policy.num_params(), "trainable_params": sum(p.numel() for p in params),
+           "recipe": policy.extra.get("recipe"), "demos_per_task": demos, "config": c.to_dict(),
+           "train_episodes": train_demos.n_episodes,
+           "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
+           "steps": b["steps"], "batch": b["batch"], "lr": ADAPT_LR, "val_mse": []}
+    return _fit_and_save(policy.train(), data, val_demos, b, log, out, seed, progress, f"adapt {strategy}", True,
+                         extra_keys=("tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed",
+                                     "train_seconds", "steps", "batch", "recipe", "demos_per_task",
+                                     "trainable_params"), params=params)
+
+
+def most_used_component(policy, data):
+    """The FDP component with the largest mean router weight over the windows of `data` (the
+    one upcycling copies: the pretrained component nearest to the new tasks)."""
+    obs = data.gather(torch.arange(len(data)))["obs"]
+    with torch.no_grad():
+        return int(policy.weights(obs).mean(0).argmax())
+
+
+def _check_pretrained(policy, path):
+    """The pretraining tasks of a multitask checkpoint, or a ValueError saying why it is not one."""
+    trained_on = list(getattr(policy, "extra", {}).get("tasks") or [])
+    if len(trained_on) < 2 or any(TASKS.get(t) is None or TASKS[t].split != "pretrain" for t in trained_on):
+        raise ValueError(f"checkpoint {path}: got a policy trained on {trained_on or 'unknown tasks'}, expected a "
+                         f"pretrained multitask policy (trained on two or more pretraining tasks: "
+                         f"{', '.join(task_names('pretrain'))})")
+    c = policy.config
+    if c.obs_dim != OBS_DIM or c.action_dim != ACTION_SPACES[c.action_space]:
+        raise ValueError(f"checkpoint {path}: got obs_dim {c.obs_dim}, action_dim {c.action_dim}, expected the arm "
+                         f"tasks' layout: obs_dim {OBS_DIM}, action_dim {ACTION_SPACES[c.action_space]}")
+    return trained_on
 
 
 # -- reproduce: resumable runs of (policy, seed) jobs, two at a time on a 2-core machine ---------------

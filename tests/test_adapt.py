@@ -106,3 +106,65 @@ def test_bad_adaptation_requests_are_clear_errors():
         upcycle(trained_fdp(CFG.replace(router_mode="affine")))
     with pytest.raises(ValueError, match=r"added_components: got 3, expected an integer in \[0, num_components=3\)"):
         CFG.replace(added_components=3)
+
+
+# -- adapting a pretrained arm policy (fast budget) --------------------------------------------------
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    """A (barely) pretrained multitask FDP and DP, and a single-task FDP, at the fast budget."""
+    from fdp_lite.experiments import train_arm
+
+    root = tmp_path_factory.mktemp("pretrained")
+    paths = {}
+    for name, tasks, kind in (("fdp", "reach,stack", "fdp"), ("dp", "reach,stack", "dp"), ("single", "reach", "fdp")):
+        paths[name] = train_arm(tasks, kind, "fast", out=root / f"{name}.pt", progress=False)["checkpoint"]
+    return paths
+
+
+def test_adapt_new_module_keeps_the_pretrained_components(pretrained, tmp_path):
+    from fdp_lite.experiments import adapt_arm
+
+    log = adapt_arm(pretrained["fdp"], "new_module", ["cube-blue"], demos=3, budget="fast", out=tmp_path / "a.pt",
+                    progress=False)
+    old, new = load_checkpoint(pretrained["fdp"]), load_checkpoint(tmp_path / "a.pt", kind="fdp")
+    assert new.num_components == old.num_components + 1 and new.extra["strategy"] == "new_module"
+    assert new.extra["tasks"] == ["cube-blue"] and new.extra["pretrain_tasks"] == ["reach", "stack"]
+    for name, value in old.components.state_dict().items():
+        assert torch.equal(new.components.state_dict()[name], value), name
+    for name, value in old.normalizer.state_dict().items():  # the pretrained normalizer is kept
+        assert torch.equal(new.normalizer.state_dict()[name], value), name
+    assert log["trainable_params"] == sum(p.numel() for p in [*new.added.parameters(), *new.router.parameters()])
+    assert 0 <= log["copied_component"] < old.num_components and len(log["loss"]) == log["steps"]
+
+
+def test_adapt_command_prints_its_summary(pretrained, tmp_path, capsys):
+    import json
+
+    from fdp_lite.__main__ import main
+
+    out = tmp_path / "r.pt"
+    assert main(["adapt", "--checkpoint", pretrained["fdp"], "--strategy", "router", "--tasks", "cube-blue",
+                 "--demos", "3", "--budget", "fast", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["strategy"] == "router" and summary["checkpoint"] == str(out) and out.exists()
+    assert summary["trainable_params"] < summary["params"] / 10
+
+
+def test_bad_adaptation_commands_are_usage_errors(pretrained, tmp_path, capsys):
+    from fdp_lite import cli
+    from fdp_lite.__main__ import main
+
+    assert cli.STRATEGIES == STRATEGIES
+    small = save_checkpoint(tmp_path / "small.pt", make_policy("fdp", CFG), extra={"tasks": ["reach", "stack"]})
+    common = ["--tasks", "cube-blue", "--demos", "3", "--budget", "fast", "--out", str(tmp_path / "x.pt")]
+    for argv, words in (
+            (["--checkpoint", pretrained["dp"], "--strategy", "new_module"], ["new_module", "'dp'", "FDP"]),
+            (["--checkpoint", pretrained["fdp"], "--strategy", "lora"], ["--strategy", "lora"]),
+            (["--checkpoint", pretrained["single"], "--strategy", "full"], ["['reach']", "pretrained multitask"]),
+            (["--checkpoint", str(small), "--strategy", "full"], ["obs_dim 5", "obs_dim 55"]),
+            (["--checkpoint", str(tmp_path / "none.pt"), "--strategy", "full"], ["none.pt"])):
+        with pytest.raises(SystemExit) as err:
+            main(["adapt", *argv, *common])
+        msg = capsys.readouterr().err
+        assert err.value.code == 2 and all(w in msg for w in words), msg
+    assert not (tmp_path / "x.pt").exists()
