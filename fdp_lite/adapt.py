@@ -8,8 +8,8 @@ Strategies (`STRATEGIES`), as in the paper's adaptation study:
 - "router": the routing only: FDP's router, the MoE baselines' gates (SDP, MoDE, FDP);
 - "router_encoder": the routing and the observation encoder. With state observations the
   observation enters the denoisers only through the FiLM layers (every parameter under a `film`
-  module: step embedding and observation features -> a block's scale and shift), so those are the encoder, together
-  with the image encoder when the policy has one;
+  module: step embedding and observation features -> a block's scale and shift), so those are
+  the encoder, together with the image encoder when the policy has one;
 - "new_module": FDP after `upcycle`: the added component(s) and the router; the original
   components are not trained.
 
@@ -78,8 +78,10 @@ def trainable_parameters(policy, strategy):
     routing = list(policy.router.parameters()) if kind == "fdp" else list(policy.denoiser.gates.parameters())
     if strategy == "router":
         return routing
-    nets = [policy.components] + ([policy.added] if kind == "fdp" and policy.added is not None else []) \
-        if kind == "fdp" else [policy.denoiser]
+    if kind == "fdp":
+        nets = [policy.components] + ([policy.added] if policy.added is not None else [])
+    else:
+        nets = [policy.denoiser]
     encoder = [p for net in nets for name, p in net.named_parameters() if "film" in name.split(".")]
     if getattr(policy, "image_encoder", None) is not None:
         encoder += list(policy.image_encoder.parameters())

@@ -44,6 +44,7 @@ def pick(fast, course, full, budget=None):
     """The value for the current (or given) budget."""
     return {"fast": fast, "course": course, "full": full}[check(budget or current())]
 
+
 # Adapting a pretrained arm policy to new tasks (`python -m fdp_lite adapt`): gradient steps, batch,
 # validation-MSE measurements. Not yet chosen on validation seeds: the adaptation study (issue 9) does that.
 ADAPT_BUDGET = {
@@ -53,15 +54,9 @@ ADAPT_BUDGET = {
 }
 
 
-def arm_row(name):
-    """The ARM_BUDGET row called `name` (a budget or a named row), else a clear ValueError."""
-    if name not in ARM_BUDGET:
-        raise ValueError(f"budget: got {name!r}, expected one of {', '.join(ARM_BUDGET)}")
-    return ARM_BUDGET[name]
-
-
-def adapt_row(name):
-    """The ADAPT_BUDGET row of budget `name`, else a clear ValueError."""
-    if name not in ADAPT_BUDGET:
-        raise ValueError(f"budget: got {name!r}, expected one of {', '.join(ADAPT_BUDGET)}")
-    return ADAPT_BUDGET[name]
+def row(table, name):
+    """The row called `name` (a budget or a named row) of a budget table such as ARM_BUDGET, else
+    a clear ValueError listing the rows."""
+    if name not in table:
+        raise ValueError(f"budget: got {name!r}, expected one of {', '.join(table)}")
+    return table[name]

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from .adapt import STRATEGIES, trainable_parameters, upcycle
-from .budget import ARM_BUDGET, adapt_row, arm_row
+from .budget import ADAPT_BUDGET, ARM_BUDGET, row
 from .budget import check as check_budget
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import SequenceDataset, concat, load_demos
@@ -162,7 +162,7 @@ def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, pr
 
     `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps` /
     `batch` (and `width`, FDP's component width) -- the recipe study's rows."""
-    b = {**arm_row(budget)}
+    b = {**row(ARM_BUDGET, budget)}
     recipe = dict(recipe or {})
     for k in BUDGET_KEYS:
         b[k] = recipe.pop(k, b[k])
@@ -228,7 +228,7 @@ def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=
         raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
     if isinstance(demos, bool) or not isinstance(demos, int) or demos < 1:
         raise ValueError(f"demos: got {demos!r}, expected an integer >= 1")
-    b = {**adapt_row(budget)}
+    b = {**row(ADAPT_BUDGET, budget)}
     policy = load_checkpoint(checkpoint)
     pretrained_on = _check_pretrained(policy, checkpoint)
     if strategy == "new_module" and policy.kind != "fdp":
@@ -271,7 +271,7 @@ def most_used_component(policy, data):
 
 def _check_pretrained(policy, path):
     """The pretraining tasks of a multitask checkpoint, or a ValueError saying why it is not one."""
-    trained_on = list(getattr(policy, "extra", {}).get("tasks") or [])
+    trained_on = list(policy.extra.get("tasks") or [])
     if len(trained_on) < 2 or any(TASKS.get(t) is None or TASKS[t].split != "pretrain" for t in trained_on):
         raise ValueError(f"checkpoint {path}: got a policy trained on {trained_on or 'unknown tasks'}, expected a "
                          f"pretrained multitask policy (trained on two or more pretraining tasks: "

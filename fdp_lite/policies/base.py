@@ -110,11 +110,12 @@ class Policy(nn.Module):
             return FiLMResMLP(c.horizon * c.action_dim, self.cond_dim, c.width, c.depth, c.step_dim, members)
         return ConditionalUnet1D(c.action_dim, self.cond_dim, c.unet_dims, c.kernel, c.step_dim, members)
 
-    def run_denoiser(self, net, x, t, cond):
-        """Apply a denoiser to x (B, H, Da); returns (B, H, Da) or (K, B, H, Da)."""
+    def run_denoiser(self, net, x, t, cond, **kwargs):
+        """Apply a denoiser to x (B, H, Da); returns (B, H, Da) or (K, B, H, Da). `kwargs` go to
+        the network (e.g. MoDE's routing generator)."""
         if self.config.net == "unet":
-            return net(x, t, cond)
-        y = net(x.flatten(-2), t, cond)
+            return net(x, t, cond, **kwargs)
+        y = net(x.flatten(-2), t, cond, **kwargs)
         return y.unflatten(-1, (self.config.horizon, self.config.action_dim))
 
     def output_fn(self, cond, **options):

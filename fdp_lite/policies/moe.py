@@ -21,8 +21,8 @@ class MoEPolicy(Policy):
         return lambda x, t: self.run_denoiser(self.denoiser, x, t, cond)
 
     def loss_output(self, x_t, t, cond, generator=None):
-        y = self.denoiser(x_t.flatten(-2), t, cond, generator=generator)  # MoDE samples its routes from `generator`
-        return y.unflatten(-1, (self.config.horizon, self.config.action_dim))
+        # MoDE samples its routes from `generator` while training
+        return self.run_denoiser(self.denoiser, x_t, t, cond, generator=generator)
 
     def aux_loss(self):
         # take the live term and leave a detached copy: a module holding graph tensors can't be deep-copied

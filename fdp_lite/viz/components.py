@@ -83,7 +83,8 @@ def component_rollouts(policy, task, seed=0, max_steps=None):
     every rollout). Stops at done or after `max_steps` control steps (default: the env's
     max_steps). Returns label -> Recording (qpos per control step, hand path, success).
     """
-    return {label: record_policy(policy, task, seed, options=_options(i, label), max_steps=max_steps)
+    env = make_env(task, action_space=policy.config.action_space)  # one env for every rollout
+    return {label: record_policy(policy, task, seed, options=_options(i, label), max_steps=max_steps, env=env)
             for i, label in enumerate(component_labels(policy))}
 
 

@@ -125,7 +125,7 @@ def record_expert(task, seed=0):
     return record_rollout(env, expert.act, task=task, seed=seed, mode=int(getattr(expert, "mode", 0)))
 
 
-def record_policy(policy, task, seed=0, noise_seed=None, options=None, max_steps=None):
+def record_policy(policy, task, seed=0, noise_seed=None, options=None, max_steps=None, env=None):
     """One closed-loop episode of `policy` in make_env(task, action_space=policy.config.action_space)
     from reset(seed); returns a Recording.
 
@@ -134,7 +134,8 @@ def record_policy(policy, task, seed=0, noise_seed=None, options=None, max_steps
     from a torch generator seeded with `noise_seed` (default: `seed`); `options` (a dict) go to
     every predict_action call, e.g. {"sampler": "ddpm", "num_steps": 100}, or {"component": 0}
     for one FDP component alone. Stops at done or after `max_steps` control steps (default: the
-    env's max_steps).
+    env's max_steps). `env`: an environment of `task` in the policy's action space to reuse
+    (it is reset here), else one is built.
     """
     from ..envs import check_task, make_env  # lazy: dm_control, which replay_html does not need
     from ..evaluate import PolicyAgent  # lazy: evaluate imports fdp_lite.envs (dm_control)
@@ -145,7 +146,11 @@ def record_policy(policy, task, seed=0, noise_seed=None, options=None, max_steps
     if options is not None and not isinstance(options, dict):
         raise ValueError(f"options: got {type(options).__name__}, expected a dict of predict_action options or None")
     max_steps = _check_max_steps(max_steps)
-    env = make_env(task, action_space=policy.config.action_space)
+    if env is None:
+        env = make_env(task, action_space=policy.config.action_space)
+    elif env.name != task or env.action_space != policy.config.action_space:
+        raise ValueError(f"env: got a {env.name!r} env reading {env.action_space!r} actions, expected one of task "
+                         f"{task!r} reading the policy's {policy.config.action_space!r} actions")
     agent = PolicyAgent(policy, noise_seed, options)
     agent.check(env, task)
     agent.reset(0, env, env.reset(seed=seed), seed)
