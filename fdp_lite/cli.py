@@ -46,6 +46,11 @@ def task_list(text):
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def add_threads(p):
+    p.add_argument("--threads", type=at_least(1), default=1,
+                   help="torch CPU threads (small networks: 1 is fastest and steady)")
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="python -m fdp_lite", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -93,8 +98,7 @@ def build_parser():
     p.add_argument("--out", default=None, help="checkpoint path (default build/checkpoints/arm_<policy>_s<seed>.pt)")
     p.add_argument("--demos", default=None,
                    help="folder of <task>.npz demonstrations (default: collect into build/demos)")
-    p.add_argument("--threads", type=at_least(1), default=1,
-                   help="torch CPU threads (small networks: 1 is fastest and steady)")
+    add_threads(p)
     p = sub.add_parser("adapt", help="adapt a pretrained multitask arm policy to new tasks")
     p.add_argument("--checkpoint", required=True, help="a pretrained multitask checkpoint (python -m fdp_lite train)")
     p.add_argument("--strategy", required=True, choices=STRATEGIES)
@@ -105,8 +109,7 @@ def build_parser():
     p.add_argument("--seed", type=at_least(0), default=0)
     p.add_argument("--out", default=None,
                    help="checkpoint path (default build/checkpoints/adapt_<policy>_<strategy>_s<seed>.pt)")
-    p.add_argument("--threads", type=at_least(1), default=1,
-                   help="torch CPU threads (small networks: 1 is fastest and steady)")
+    add_threads(p)
     p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
     p.add_argument("experiment", choices=EXPERIMENTS)
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
@@ -114,8 +117,7 @@ def build_parser():
     p.add_argument("--out", default=None, help="the results JSON (default data/results/arm_multitask.json, "
                                                  "or data/results/arm_recipe.json for arm-recipe)")
     p.add_argument("--jobs", type=at_least(1), default=2, help="(policy, seed) jobs run at once, one CPU thread each")
-    p.add_argument("--threads", type=at_least(1), default=1,
-                   help="torch CPU threads (small networks: 1 is fastest and steady)")
+    add_threads(p)
     return parser
 
 
