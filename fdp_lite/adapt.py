@@ -10,12 +10,15 @@ Strategies (`STRATEGIES`), as in the paper's adaptation study:
   observation enters the denoisers only through the FiLM layers (every parameter under a `film`
   module: step embedding and observation features -> a block's scale and shift), so those are
   the encoder, together with the image encoder when the policy has one;
-- "new_module": FDP after `upcycle`: the added component(s) and the router; the original
-  components are not trained.
+- "new_module": after `upcycle`, the added component (FDP) or experts (SDP, MoDE) and the
+  router or gates; the original components and experts are not trained.
 
-`upcycle` is function-preserving: the copy and its source split the source's weight in two
-(softmax: both logits lowered by log 2; raw weights: both halved), so before any training the
-composed prediction, and every sampled chunk, equals the old policy's.
+`upcycle` of an FDP is function-preserving: the copy and its source split the source's weight in
+two (softmax: both logits lowered by log 2; raw weights: both halved), so before any training the
+composed prediction, and every sampled chunk, equals the old policy's. `upcycle` of an SDP or MoDE
+adds two experts per MoE layer, copies of two of that layer's experts, splitting their gate
+probability the same way; the gate mass of every original expert is kept, but top-k routing may
+now pick a source and its copy together, so the function is only nearly preserved.
 """
 import math
 
@@ -29,12 +32,17 @@ ROUTED = ("fdp", "sdp", "mode")  # the kinds with a router or gates
 
 
 def upcycle(policy, source=0):
-    """A copy of FDP `policy` with one more component, a copy of component `source`, routed so
-    that the composition is unchanged; the original components are left in `policy.components`
-    (config.added_components counts the added ones)."""
+    """A copy of `policy` with added modules, routed so that the function is (nearly) unchanged.
+
+    FDP: one more component, a copy of component `source` (an index); the original components
+    stay in `policy.components` (config.added_components counts the added ones).
+    SDP / MoDE: two more experts per MoE layer, copies of `source[i]` (two expert indices) in
+    layer i; config.added_experts counts the added ones per layer."""
+    if getattr(policy, "kind", None) in ("sdp", "mode"):
+        return _upcycle_experts(policy, source)
     if not isinstance(policy, FactorizedDiffusionPolicy):
         raise ValueError(f"policy: got a {getattr(policy, 'kind', type(policy).__name__)!r} policy, expected an "
-                         f"FDP ('fdp'): only FDP has components to add to")
+                         f"FDP, SDP or MoDE policy (one with components or experts to add to)")
     k = policy.num_components
     if isinstance(source, bool) or not isinstance(source, int) or not 0 <= source < k:
         raise ValueError(f"source: got {source!r}, expected a component index in [0, {k})")
@@ -71,10 +79,13 @@ def trainable_parameters(policy, strategy):
         raise ValueError(f"strategy: got {strategy!r} for a {kind!r} policy, expected 'full' (a {kind!r} policy has "
                          f"no router)")
     if strategy == "new_module":
-        if kind != "fdp" or policy.added is None:
-            raise ValueError(f"strategy: got 'new_module' for a {kind!r} policy with no added component, expected "
-                             f"an FDP after fdp_lite.adapt.upcycle")
-        return list(policy.added.parameters()) + list(policy.router.parameters())
+        if kind == "fdp" and policy.added is not None:
+            return list(policy.added.parameters()) + list(policy.router.parameters())
+        if kind != "fdp" and policy.config.added_experts:
+            d = policy.denoiser
+            return list(d.fc1_added.parameters()) + list(d.fc2_added.parameters()) + list(d.gates.parameters())
+        raise ValueError(f"strategy: got 'new_module' for a {kind!r} policy with nothing added, expected a policy "
+                         f"after fdp_lite.adapt.upcycle")
     routing = list(policy.router.parameters()) if kind == "fdp" else list(policy.denoiser.gates.parameters())
     if strategy == "router":
         return routing
@@ -88,8 +99,52 @@ def trainable_parameters(policy, strategy):
     return routing + encoder
 
 
+@torch.no_grad()
+def most_used(policy, obs):
+    """What `upcycle` should copy for observations `obs` (N, To, Do) of the new tasks: FDP's
+    component with the largest mean router weight (an index); for SDP / MoDE, the two experts of
+    each MoE layer with the largest mean gate probability (MoDE's gates see the noise level only:
+    averaged over every step)."""
+    if policy.kind == "fdp":
+        return int(policy.weights(obs).mean(0).argmax())
+    if policy.kind not in ("sdp", "mode"):
+        raise ValueError(f"policy: got a {policy.kind!r} policy, expected an FDP, SDP or MoDE policy")
+    d = policy.denoiser
+    if policy.kind == "sdp":
+        gate_in = policy.features(policy.check_obs(obs))
+    else:
+        gate_in = d.pos(torch.arange(policy.config.num_train_steps, device=policy.device))
+    return [tuple(int(j) for j in gate(gate_in).mean(0).topk(2).indices) for gate in d.gates]
+
+
 def _member_of(policy, i):
     """(network, member index) of FDP component i: the original components first, then the added ones."""
     n = policy.components.members
     return (policy.components, i) if i < n else (policy.added, i - n)
 
+
+
+def _upcycle_experts(policy, sources):
+    d, c = policy.denoiser, policy.config
+    e, depth = c.num_experts, len(d.gates)
+    pairs = [tuple(s) for s in sources] if isinstance(sources, (list, tuple)) else None
+    if pairs is None or len(pairs) != depth or any(len(s) != 2 or len(set(s)) != 2 or
+                                                   any(not 0 <= j < e for j in s) for s in pairs):
+        raise ValueError(f"source: got {sources!r}, expected {depth} pairs of distinct expert indices in [0, {e}), "
+                         f"one pair per MoE layer")
+    new = make_policy(policy.kind, c.replace(num_experts=e + 2, added_experts=c.added_experts + 2))
+    state = {k: v for k, v in policy.state_dict().items()
+             if not k.startswith(("denoiser.fc1_added.", "denoiser.fc2_added."))}
+    for i, pair in enumerate(pairs):
+        for fc in ("fc1", "fc2"):  # every expert of the layer (original ones, then added), plus the two copies
+            layers = [getattr(d, fc)[i]] + ([getattr(d, f"{fc}_added")[i]] if c.added_experts else [])
+            for name in ("weight", "bias"):
+                every = torch.cat([getattr(m, name).detach() for m in layers])
+                state[f"denoiser.{fc}_added.{i}.{name}"] = torch.cat([every[e - c.added_experts:], every[list(pair)]])
+        last = f"denoiser.gates.{i}.net.2."
+        w, b = state[last + "weight"].clone(), state[last + "bias"].clone()
+        b[list(pair)] -= math.log(2)  # a source and its copy share the source's gate probability
+        state[last + "weight"], state[last + "bias"] = torch.cat([w, w[list(pair)]]), torch.cat([b, b[list(pair)]])
+    new.load_state_dict(state)
+    new.extra = dict(getattr(policy, "extra", {}))
+    return new.to(policy.device).eval()

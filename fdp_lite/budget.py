@@ -46,11 +46,14 @@ def pick(fast, course, full, budget=None):
 
 
 # Adapting a pretrained arm policy to new tasks (`python -m fdp_lite adapt`): gradient steps, batch,
-# validation-MSE measurements. Not yet chosen on validation seeds: the adaptation study (issue 9) does that.
+# learning rate, validation-MSE measurements. The course row was chosen on validation seeds by
+# `reproduce arm-adapt-tuning` (data/results/arm_adapt_tuning.json; FDP new module, FDP full and DP
+# full, 10 demos per new task): 1000 steps at lr 1e-3 had the best mean new-task success (0.50;
+# 3000 steps at 1e-3: 0.48; at 1e-4: 0.41 and 0.13) and is 3x cheaper. The full row is not tuned.
 ADAPT_BUDGET = {
-    "fast": dict(steps=20, batch=32, val_points=2),
-    "course": dict(steps=3000, batch=128, val_points=10),
-    "full": dict(steps=10000, batch=256, val_points=20),
+    "fast": dict(steps=20, batch=32, lr=1e-3, val_points=2),
+    "course": dict(steps=1000, batch=128, lr=1e-3, val_points=10),
+    "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
 }
 
 

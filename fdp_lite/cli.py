@@ -15,8 +15,8 @@ from .report import table
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adapt.STRATEGIES (checked by a test)
-EXPERIMENTS = ("arm-multitask", "arm-recipe")
-RESULTS = {"arm-multitask": "data/results/arm_multitask.json", "arm-recipe": "data/results/arm_recipe.json"}
+EXPERIMENTS = ("arm-multitask", "arm-recipe", "arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos")
+RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------
@@ -114,8 +114,11 @@ def build_parser():
     p.add_argument("experiment", choices=EXPERIMENTS)
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seeds", type=at_least(1), default=3)
-    p.add_argument("--out", default=None, help="the results JSON (default data/results/arm_multitask.json, "
-                                                 "or data/results/arm_recipe.json for arm-recipe)")
+    p.add_argument("--out", default=None, help="the results JSON (default data/results/<experiment>.json, "
+                                                 "dashes as underscores)")
+    p.add_argument("--pretrained", default=None, help="arm-adaptation, arm-adapt-tuning, arm-components, arm-demos: "
+                                                      "the arm-multitask results they start from or reuse "
+                                                      "(default data/results/arm_multitask.json)")
     p.add_argument("--jobs", type=at_least(1), default=2, help="(policy, seed) jobs run at once, one CPU thread each")
     add_threads(p)
     return parser
@@ -302,7 +305,9 @@ def reproduce_command(args):
     """One of the paper's experiments, resumable; prints the table's summary."""
     import torch
 
-    from .experiments import reproduce_arm_multitask, reproduce_arm_recipe  # dm_control
+    from .adapt_study import reproduce_arm_adapt_tuning, reproduce_arm_adaptation  # dm_control
+    from .component_study import reproduce_arm_components, reproduce_arm_demos
+    from .experiments import reproduce_arm_multitask, reproduce_arm_recipe
 
     torch.set_num_threads(args.threads)
     command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
@@ -313,6 +318,28 @@ def reproduce_command(args):
             r = result["rows"][name]
             print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
                   f"train {r['train_seconds']} s")
+        return 0
+    if args.experiment == "arm-adapt-tuning":
+        result = reproduce_arm_adapt_tuning(args.budget, out, args.pretrained, args.jobs, command=command)
+        for name, r in result["rows"].items():
+            print(f"{name:40s} new {r['new_success']:.3f}  old {r['old_success']:.3f}  "
+                  f"train {r['train_seconds_mean']} s")
+        print("choice:", result.get("choice"))
+        return 0
+    if args.experiment in ("arm-components", "arm-demos"):
+        run = reproduce_arm_components if args.experiment == "arm-components" else reproduce_arm_demos
+        result = run(args.budget, out, args.pretrained, args.jobs, command=command)
+        for name, r in result["rows"].items():
+            print(f"{name:28s} params {r['params']:>8d}  mean success {r['mean_success']:.3f}  "
+                  + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in r["tasks"].items()))
+        for label, r in result.get("component_alone", {}).get("rows", {}).items():
+            print(f"{label:28s} alone: mean success {r['mean_success']:.3f}")
+        return 0
+    if args.experiment == "arm-adaptation":
+        result = reproduce_arm_adaptation(args.budget, args.seeds, out, args.pretrained, args.jobs, command=command)
+        for name, r in {**{f"{k}/pretrained": v for k, v in result["pretrained"].items()}, **result["rows"]}.items():
+            print(f"{name:28s} new {r['new_success']:.3f}  old {r['old_success']:.3f}  "
+                  f"trainable {r.get('trainable_params', 0):>8d}  train {r.get('train_seconds_mean', 0)} s")
         return 0
     result = reproduce_arm_multitask(args.budget, args.seeds, out, jobs_at_once=args.jobs, command=command)
     for kind, row in result["policies"].items():

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .adapt import STRATEGIES, trainable_parameters, upcycle
+from .adapt import STRATEGIES, most_used, trainable_parameters, upcycle
 from .budget import ADAPT_BUDGET, ARM_BUDGET, row
 from .budget import check as check_budget
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -62,7 +62,6 @@ ARM_RECIPE = dict(prediction="sample", action="joint_rel", obs="all", gripper="r
 BUDGET_KEYS = ("demos", "steps", "batch")  # recipe keys that override the budget row
 RECIPE_BEFORE_KEYS = dict(settle=0)  # what checkpoints trained before a recipe knob existed used
 LR = 1e-3
-ADAPT_LR = 1e-4  # fine-tuning a trained policy: a tenth of the pretraining rate (not yet tuned: issue 9)
 EVAL_SEED = 100_000  # evaluation episodes use env seeds from here on (demos use 0 .. demos-1)
 VAL_SEED = 50_000    # validation-seed episodes (the recipe study) use env seeds from here on
 VAL_FRACTION = 0.1
@@ -139,10 +138,11 @@ def split_episodes(demos, fraction=VAL_FRACTION):
     return demos.subset(np.flatnonzero(~val)), (demos.subset(np.flatnonzero(val)) if val.any() else None)
 
 
-def arm_config(kind, sizes, recipe=None, width=None):
+def arm_config(kind, sizes, recipe=None, width=None, components=None):
     """The PolicyConfig for `kind` on data of these sizes under a recipe, parameter-matched to FDP
-    (FDP's component width `width`, default ARM_POLICY's)."""
-    policy = {**ARM_POLICY, **({"width": width} if width else {})}
+    (FDP's component width `width` and number of components, default ARM_POLICY's)."""
+    policy = {**ARM_POLICY, **({"width": width} if width else {}),
+              **({"num_components": components} if components else {})}
     cfg = PolicyConfig(**sizes, **policy, **recipe_config(recipe or {}, sizes["obs_dim"]))
     return cfg if kind == "fdp" else match_params(kind, cfg, make_policy("fdp", cfg))
 
@@ -161,12 +161,12 @@ def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, pr
     a training log `<out>.log.json`. Returns the log. `budget` names an ARM_BUDGET row.
 
     `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps` /
-    `batch` (and `width`, FDP's component width) -- the recipe study's rows."""
+    `batch` (and `width`, FDP's component width, and `components`, FDP's K) -- the studies' rows."""
     b = {**row(ARM_BUDGET, budget)}
     recipe = dict(recipe or {})
     for k in BUDGET_KEYS:
         b[k] = recipe.pop(k, b[k])
-    width = recipe.pop("width", None)
+    width, components = recipe.pop("width", None), recipe.pop("components", None)
     if kind not in POLICIES:
         raise ValueError(f"policy: got {kind!r}, expected one of {sorted(POLICIES)}")
     names, held_out = _tasks(tasks)
@@ -180,7 +180,7 @@ def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, pr
     space = recipe_config(full_recipe, demos.obs_dim)["action_space"]
     data = SequenceDataset(train_demos, action_space=space)
     torch.manual_seed(seed)
-    policy = make_policy(kind, arm_config(kind, data.policy_sizes(), full_recipe, width))
+    policy = make_policy(kind, arm_config(kind, data.policy_sizes(), full_recipe, width, components))
     fit_normalizer(policy, data)
     log = {"tasks": names, "policy": kind, "budget": budget, "seed": seed, "params": policy.num_params(),
            "recipe": full_recipe, "demos_per_task": b["demos"],
@@ -219,21 +219,26 @@ def _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, desc, ba
     return log
 
 
-def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=0, out=None, progress=True):
+def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=0, out=None, progress=True,
+              settings=None):
     """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
     split) with `strategy` (fdp_lite.adapt.STRATEGIES), on `demos` demonstrations per task; sizes
-    from ADAPT_BUDGET[budget]. The normalizer stays the pretrained one (the frozen parts were
-    trained in its units). Writes the adapted checkpoint and `<out>.log.json`; returns the log."""
+    and learning rate from ADAPT_BUDGET[budget] (`settings` overrides steps, batch, lr: the
+    tuning study's rows). The normalizer stays the pretrained one (the frozen parts were trained in
+    its units). Writes the adapted checkpoint and `<out>.log.json`; returns the log."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
     if isinstance(demos, bool) or not isinstance(demos, int) or demos < 1:
         raise ValueError(f"demos: got {demos!r}, expected an integer >= 1")
-    b = {**row(ADAPT_BUDGET, budget)}
+    b = {**row(ADAPT_BUDGET, budget), **(settings or {})}
+    unknown = set(settings or {}) - {"steps", "batch", "lr"}
+    if unknown:
+        raise ValueError(f"settings: got {sorted(unknown)}, expected keys among steps, batch, lr")
     policy = load_checkpoint(checkpoint)
     pretrained_on = _check_pretrained(policy, checkpoint)
-    if strategy == "new_module" and policy.kind != "fdp":
-        raise ValueError(f"strategy: got 'new_module' for a {policy.kind!r} checkpoint, expected an FDP "
-                         f"checkpoint (only FDP has components to add to)")
+    if strategy == "new_module" and policy.kind not in ("fdp", "sdp", "mode"):
+        raise ValueError(f"strategy: got 'new_module' for a {policy.kind!r} checkpoint, expected an FDP, SDP or "
+                         f"MoDE checkpoint (a {policy.kind!r} policy has no components or experts to add to)")
     if strategy != "new_module":
         trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
     names, _ = _tasks(task_names("adapt") if tasks is None else tasks)
@@ -244,9 +249,12 @@ def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=
     data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
     source = None
     if strategy == "new_module":
-        source = most_used_component(policy, data)
+        source = most_used(policy, data.gather(torch.arange(len(data)))["obs"])
         policy = upcycle(policy, source)
     params = trainable_parameters(policy, strategy)
+    policy.requires_grad_(False)  # no gradients for what stays frozen (faster; e.g. router-only skips the denoisers)
+    for p in params:
+        p.requires_grad_(True)
     out = Path(out) if out else build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt"
     log = {"tasks": names, "pretrain_tasks": pretrained_on, "adapted_from": repo_relative(checkpoint),
            "policy": policy.kind, "strategy": strategy, "copied_component": source, "budget": budget, "seed": seed,
@@ -254,19 +262,11 @@ def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=
            "recipe": policy.extra.get("recipe"), "demos_per_task": demos, "config": c.to_dict(),
            "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
-           "steps": b["steps"], "batch": b["batch"], "lr": ADAPT_LR, "val_mse": []}
+           "steps": b["steps"], "batch": b["batch"], "lr": b["lr"], "val_mse": []}
     return _fit_and_save(policy.train(), data, val_demos, b, log, out, seed, progress, f"adapt {strategy}", True,
                          extra_keys=("tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed",
-                                     "train_seconds", "steps", "batch", "recipe", "demos_per_task",
-                                     "trainable_params"), params=params)
-
-
-def most_used_component(policy, data):
-    """The FDP component with the largest mean router weight over the windows of `data` (the
-    one upcycling copies: the pretrained component nearest to the new tasks)."""
-    obs = data.gather(torch.arange(len(data)))["obs"]
-    with torch.no_grad():
-        return int(policy.weights(obs).mean(0).argmax())
+                                     "train_seconds", "steps", "batch", "lr", "recipe", "demos_per_task",
+                                     "trainable_params", "copied_component"), params=params)
 
 
 def _check_pretrained(policy, path):
@@ -328,13 +328,15 @@ def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
     except ValueError:
         return False
     b = {**ARM_BUDGET[budget], **{k: v for k, v in recipe.items() if k in BUDGET_KEYS}}
-    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items() if k not in BUDGET_KEYS + ("width",)}}
+    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items() if k not in BUDGET_KEYS + ("width", "components")}}
     e = policy.extra
     stored = {**RECIPE_BEFORE_KEYS, **e.get("recipe", {})}  # checkpoints from before a knob existed had its default
     return (e.get("seed") == seed and e.get("steps") == b["steps"] and e.get("demos_per_task") == b["demos"]
             and _trained_batch(path, e) == b["batch"]
             and stored == want_recipe and e.get("tasks") == list(tasks) and e.get("budget") == budget
-            and (recipe.get("width") is None or kind != "fdp" or policy.config.width == recipe["width"]))
+            and (recipe.get("width") is None or kind != "fdp" or policy.config.width == recipe["width"])
+            and (recipe.get("components") is None or kind != "fdp"
+                 or policy.config.num_components == recipe["components"]))
 
 
 def _collect_job(args):
@@ -354,21 +356,23 @@ def _trained_batch(path, extra):
         return None
 
 
-def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=True):
-    """Run `jobs` ({key: job args}) `jobs_at_once` at a time in worker processes; after each one,
-    `on_result(key, result)` updates `table`, which is written to `out` atomically. The
-    demonstrations the jobs need are collected first (each file once)."""
+def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=True, worker=None, needed=None):
+    """Run `jobs` ({key: job args}) `jobs_at_once` at a time in worker processes (`worker(args)`,
+    default: train and evaluate, `_job`); after each one, `on_result(key, result)` updates
+    `table`, which is written to `out` atomically. The demonstrations the jobs need (`needed`:
+    (task, episodes, settle) triples; default: from the train jobs' args) are collected first."""
     if not jobs:
         return
     start = time.perf_counter()
+    if needed is None:
+        needed = {(task, {**ARM_BUDGET[a[2]], **a[4]}["demos"], {**ARM_RECIPE, **a[4]}["settle"])
+                  for a in jobs.values() for task in a[5]}
     with ProcessPoolExecutor(max_workers=min(jobs_at_once, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
-        needed = sorted({(task, {**ARM_BUDGET[a[2]], **a[4]}["demos"], {**ARM_RECIPE, **a[4]}["settle"])
-                         for a in jobs.values() for task in a[5]})
-        missing = [n for n in needed if not demo_file(*n).exists()]
+        missing = [n for n in sorted(needed) if not demo_file(*n).exists()]
         for task, episodes in pool.map(_collect_job, missing):
             if progress:
                 print(f"[{time.strftime('%H:%M:%S')}] collected {episodes} demonstrations of {task}", flush=True)
-        futures = {pool.submit(_job, args): key for key, args in jobs.items()}
+        futures = {pool.submit(worker or _job, args): key for key, args in jobs.items()}
         for f in as_completed(futures):
             key = futures[f]
             on_result(key, f.result())
@@ -378,7 +382,7 @@ def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=Tru
                 print(f"[{time.strftime('%H:%M:%S')}] done {done_key(key)}", flush=True)
 
 
-def _load_table(out, experiment, budget):
+def load_table(out, experiment, budget):
     """The table already at `out` for this experiment and budget (a resumed run), else None."""
     try:
         table = json.loads(Path(out).read_text())
@@ -389,7 +393,7 @@ def _load_table(out, experiment, budget):
     return table
 
 
-def _machine():
+def machine_info():
     return {"cpu_count": os.cpu_count(), "threads_per_job": 1, "python": platform.python_version(),
             "torch": torch.__version__, "platform": platform.platform()}
 
@@ -407,7 +411,7 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
     tasks = task_names("pretrain")
     out = Path(out) if out else build_dir("results") / "arm_multitask.json"
     ckpt_dir = checkpoint_dir(out)
-    table = _load_table(out, "arm-multitask", budget) or {}
+    table = load_table(out, "arm-multitask", budget) or {}
     old = table.get("policies", {})
     table.update({"experiment_id": "arm-multitask",
                   "experiment": "arm-multitask: one policy for the 4 pretraining arm tasks, no task id",
@@ -416,7 +420,7 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
                   "budget": budget, "budget_settings": b, "policy_settings": ARM_POLICY, "recipe": ARM_RECIPE,
                   "recipe_reason": ARM_RECIPE_REASON, "tasks": tasks,
                   "eval_seeds": f"env seeds {EVAL_SEED} + 1000 * seed .. + {b['eval_episodes'] - 1} per task",
-                  "machine": _machine(), "seeds_requested": seeds, "policies": {}})
+                  "machine": machine_info(), "seeds_requested": seeds, "policies": {}})
     table["wall_seconds_before"] = table.get("wall_seconds", 0.0)
     jobs, skipped = {}, []
     for kind in policies:
@@ -538,7 +542,7 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
     ckpt_dir = build_dir("checkpoints", "arm_recipe")  # the study's models stay local: only its table is committed
     episodes = study["episodes"] if budget != "fast" else 2
     scale = {} if budget != "fast" else dict(demos=3, steps=20)
-    table = _load_table(out, "arm-recipe", budget) or {}
+    table = load_table(out, "arm-recipe", budget) or {}
     old = table.get("rows", {})
     table.update({"experiment_id": "arm-recipe",
                   "experiment": "arm-recipe: which representation and training settings make the arm policies learn",
@@ -547,7 +551,7 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
                   "policy_settings": ARM_POLICY, "tasks": tasks,
                   "validation": f"{episodes} episodes per task on env seeds {VAL_SEED}.. (never the evaluation "
                                 f"seeds {EVAL_SEED}..); validation MSE on the held-out 10% of demonstrations",
-                  "machine": _machine(), "rows": {}})
+                  "machine": machine_info(), "rows": {}})
     table["wall_seconds_before"] = table.get("wall_seconds", 0.0)
     jobs, skipped = {}, []
     for name, change in study["rows"].items():

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from fdp_lite.adapt import STRATEGIES, trainable_parameters, upcycle
+from fdp_lite.adapt import STRATEGIES, most_used, trainable_parameters, upcycle
 from fdp_lite.checkpoint import load_checkpoint, save_checkpoint
 from fdp_lite.policies import PolicyConfig, make_policy
 from fdp_lite.train import fit
@@ -76,6 +76,41 @@ def test_new_module_trains_only_the_added_component_and_the_router():
     assert not torch.equal(after["router.net.2.weight"], before["router.net.2.weight"])
 
 
+def trained_moe(kind, seed=0):
+    torch.manual_seed(seed)
+    policy = make_policy(kind, CFG).eval()
+    with torch.no_grad():
+        for gate in policy.denoiser.gates:  # gates that prefer some experts (a fresh gate is uniform)
+            gate.net[2].weight.normal_(0, 0.5)
+            gate.net[2].bias.normal_(0, 1.0)
+    return policy
+
+
+@pytest.mark.parametrize("kind", ["sdp", "mode"])
+def test_moe_upcycling_adds_two_experts_per_layer_and_trains_only_them(kind):
+    old = trained_moe(kind)
+    pairs = most_used(old, obs())
+    assert len(pairs) == CFG.depth and all(len(set(p)) == 2 for p in pairs)
+    new = upcycle(old, pairs)
+    c = new.config
+    assert c.num_experts == 6 and c.added_experts == 2 and new.denoiser.fc1_added[0].members == 2
+    d_old, d_new = old.denoiser, new.denoiser
+    gate_in = old.features(obs()) if kind == "sdp" else d_old.pos(torch.arange(c.num_train_steps))
+    for i, pair in enumerate(pairs):
+        p_old, p_new = d_old.gates[i](gate_in), d_new.gates[i](gate_in)
+        others = [j for j in range(4) if j not in pair]
+        assert torch.allclose(p_new[:, others], p_old[:, others], atol=1e-6)  # every expert's gate mass is kept
+        for j, copy in zip(pair, (4, 5)):
+            assert torch.allclose(p_new[:, j] + p_new[:, copy], p_old[:, j], atol=1e-6)
+            assert torch.equal(d_new.fc1_added[i].weight[copy - 4], d_old.fc1[i].weight[j])  # a copy of its source
+    params = trainable_parameters(new, "new_module")
+    before = {k: v.clone() for k, v in new.state_dict().items()}
+    after = fit(new.train(), batch_fn, 5, params=params, progress=False).ema.state_dict()
+    for name, value in before.items():
+        trained = "_added." in name or ".gates." in name
+        assert torch.equal(after[name], value) != trained, name  # what trains moved, nothing else did
+
+
 def test_strategies_choose_their_parameters():
     fdp = trained_fdp()
     n = lambda ps: sum(p.numel() for p in ps)  # noqa: E731
@@ -92,11 +127,15 @@ def test_strategies_choose_their_parameters():
 
 def test_bad_adaptation_requests_are_clear_errors():
     dp = make_policy("dp", CFG)
-    with pytest.raises(ValueError, match=r"policy: got a 'dp' policy, expected an FDP"):
+    with pytest.raises(ValueError, match=r"policy: got a 'dp' policy, expected an FDP, SDP or MoDE policy"):
         upcycle(dp)
+    with pytest.raises(ValueError, match=r"source: got \[\(0, 0\), \(1, 2\)\], expected 2 pairs of distinct"):
+        upcycle(make_policy("sdp", CFG), [(0, 0), (1, 2)])
+    with pytest.raises(ValueError, match=r"source: got 0, expected 2 pairs"):
+        upcycle(make_policy("mode", CFG), 0)
     with pytest.raises(ValueError, match=r"strategy: got 'router' for a 'dp' policy, expected 'full'"):
         trainable_parameters(dp, "router")
-    with pytest.raises(ValueError, match=r"strategy: got 'new_module' for a 'fdp' policy with no added component"):
+    with pytest.raises(ValueError, match=r"strategy: got 'new_module' for a 'fdp' policy with nothing added"):
         trainable_parameters(trained_fdp(), "new_module")
     with pytest.raises(ValueError, match=r"strategy: got 'lora', expected one of full, router"):
         trainable_parameters(trained_fdp(), "lora")

@@ -16,10 +16,11 @@ def record_episode(env, expert, seed, settle_steps=0):
     goal reached and held, not only approached."""
     obs = env.reset(seed=seed)
     expert.reset(env)
-    o, a, ee, ea = [], [], [], []
+    o, a, ee, ea, phases = [], [], [], [], []
     done, success, extra = False, False, 0
     while not done or (success and extra < settle_steps):
         extra += int(done)
+        phases.append(expert.phase)
         action = np.asarray(expert.act(env), np.float32)
         o.append(np.asarray(obs, np.float32))
         a.append(action)
@@ -30,7 +31,7 @@ def record_episode(env, expert, seed, settle_steps=0):
         if not done:
             success, done = ok, done_now
     return {"obs": np.stack(o), "action": np.stack(a), "ee_pos": np.stack(ee), "ee_action": np.stack(ea),
-            "success": bool(success),
+            "phases": phases, "success": bool(success),
             "mode": int(getattr(expert, "mode", 0)), "seed": int(seed), "length": len(o)}
 
 

@@ -8,8 +8,8 @@
         obs, success, done, info = env.step(expert.act(env))
 """
 from .arm import ACTION_DIM, ACTION_SPACES, OBS_DIM, OBS_LAYOUT, ArmEnv, make_env  # noqa: F401
-from .experts import Expert, make_expert  # noqa: F401
+from .experts import PHASES, Expert, make_expert  # noqa: F401
 from .registry import TASKS, TaskSpec, check_task, task_names  # noqa: F401
 
 __all__ = ["TASKS", "TaskSpec", "task_names", "check_task", "make_env", "ArmEnv", "make_expert",
-           "Expert", "OBS_LAYOUT", "OBS_DIM", "ACTION_DIM", "ACTION_SPACES"]
+           "Expert", "PHASES", "OBS_LAYOUT", "OBS_DIM", "ACTION_DIM", "ACTION_SPACES"]

@@ -15,6 +15,10 @@ Multimodal demonstrations (`expert.mode`, drawn from the expert's seed per episo
                        turned by 90 degrees;
   reach                approach the target via a waypoint to its left (0) or right (1).
   stack                unimodal (mode 0).
+
+`expert.phase` names the part of the task the current step belongs to (PHASES): approach (to the
+brick, or reach's target), grasp (closing the fingers), carry (lift, carry, over the target),
+place (down, release, retreat, hold), hold (reach's last stage).
 """
 import numpy as np
 from dm_control.utils.inverse_kinematics import qpos_from_site_pose
@@ -27,6 +31,7 @@ JOINT_SPEED = 0.6                          # rad/s of the commanded ramp (the ac
 HOVER = 0.10                               # approach height above a grasp / place point
 GRASP_DZ = 0.008                           # pinch site this far above the brick centre to grasp
 MULTIMODAL = ("cube-red", "cube-blue", "place-low", "place-high", "reach")
+PHASES = ("approach", "grasp", "carry", "place", "hold")
 
 
 def _quat_mul(a, b):
@@ -68,6 +73,7 @@ class Expert:
         self._q_goal = self._q_cmd.copy()
         self._grip = -1.0
         self.stage, self._k, self.ik_calls = -1, 0, 0
+        self._place_from = None  # the stage index where placing starts (set when the place stage is planned)
         self.stages = self._plan(env)
         self._next_stage(env)
 
@@ -113,6 +119,7 @@ class Expert:
             via = np.r_[mid + side * 0.08 * perp, b[2]]
             return [("move", via, 1.0, 30, self._yaw)]
         if kind == "place":
+            self._place_from = self.stage + 1  # after the move over the target: down, release, retreat, hold
             t = env.target_pos.copy()
             p = t + (0, 0, BRICK_HALF + GRASP_DZ + 0.004)
             return [("move", np.r_[p[:2], self._carry_z], 1.0, 40, self._yaw),
@@ -146,6 +153,18 @@ class Expert:
                                 target_quat=down_quat(yaw), joint_names=env.arm_joint_names,
                                 max_steps=100)
         return env.arm_joints_of(r.qpos)
+
+    @property
+    def phase(self):
+        """The phase (one of PHASES) of the step `act` is about to take."""
+        s = self.stages[min(self.stage, len(self.stages) - 1)]
+        if self.name == "reach":
+            return "hold" if s[0] == "hold" else "approach"
+        if self._place_from is not None and self.stage >= self._place_from:
+            return "place"
+        if s[0] == "grip" and s[1] > 0:
+            return "grasp"
+        return "carry" if self._grip > 0 else "approach"
 
     # ---- acting --------------------------------------------------------------------------
     def act(self, env):

@@ -4,6 +4,9 @@
 gates on the noise-level (step) embedding only. Experts run densely (E is small) and are mixed
 with sparse gates. After a forward pass, `balance_loss` holds the Switch-style load-balancing
 term E · Σ_e mean(p_e) · frac(e), averaged over blocks.
+
+`added_experts` of the E experts (the last ones) live in modules of their own (`fc1_added`,
+`fc2_added`), so that upcycling (fdp_lite.adapt) can train them while the others stay frozen.
 """
 import torch
 import torch.nn.functional as F
@@ -30,7 +33,7 @@ class Gate(nn.Module):
 
 class MoEResMLP(nn.Module):
     def __init__(self, in_dim, cond_dim, width=256, depth=3, step_dim=64, num_experts=4, top_k=2,
-                 route_on="obs", sample_in_training=False, renormalize=False):
+                 route_on="obs", sample_in_training=False, renormalize=False, added_experts=0):
         super().__init__()
         if route_on not in ROUTES:
             raise ValueError(f"route_on: got {route_on!r}, expected one of {ROUTES}")
@@ -43,8 +46,14 @@ class MoEResMLP(nn.Module):
         self.pos = SinusoidalPosEmb(step_dim)
         self.inp = BatchedLinear(in_dim, width)
         self.film = nn.ModuleList(BatchedLinear(step_dim + cond_dim, 2 * width) for _ in range(depth))
-        self.fc1 = nn.ModuleList(BatchedLinear(width, width, e) for _ in range(depth))
-        self.fc2 = nn.ModuleList(BatchedLinear(width, width, e) for _ in range(depth))
+        if not 0 <= added_experts < e:
+            raise ValueError(f"added_experts: got {added_experts!r}, expected an integer in [0, {e})")
+        self.fc1 = nn.ModuleList(BatchedLinear(width, width, e - added_experts) for _ in range(depth))
+        self.fc2 = nn.ModuleList(BatchedLinear(width, width, e - added_experts) for _ in range(depth))
+        self.fc1_added = nn.ModuleList(BatchedLinear(width, width, added_experts) for _ in range(depth)) \
+            if added_experts else None
+        self.fc2_added = nn.ModuleList(BatchedLinear(width, width, added_experts) for _ in range(depth)) \
+            if added_experts else None
         gate_in = cond_dim if route_on == "obs" else step_dim
         self.gates = nn.ModuleList(Gate(gate_in, e) for _ in range(depth))
         self.out = BatchedLinear(width, in_dim)
@@ -72,12 +81,18 @@ class MoEResMLP(nn.Module):
         gate_in = cond if self.route_on == "obs" else self.pos(t)
         h = self.inp(x)[0]
         balance, self.last_gates = 0.0, []
-        for fc1, fc2, film, gate in zip(self.fc1, self.fc2, self.film, self.gates):
+        for i, (film, gate) in enumerate(zip(self.film, self.gates)):
             gates, bal = self.route(gate(gate_in), generator)
             balance, _ = balance + bal, self.last_gates.append(gates.detach())
             scale, shift = film(c)[0].chunk(2, dim=-1)
-            z = fc1(mish(F.layer_norm(h, h.shape[-1:])))  # (E, B, width): every expert
-            z = fc2(mish(z * (1 + scale) + shift))
+            z = self.experts(i, h, scale, shift)
             h = h + torch.einsum("be,ebw->bw", gates, z)
         self.balance_loss = balance / len(self.gates)
         return self.out(mish(F.layer_norm(h, h.shape[-1:])))[0]
+
+    def experts(self, i, h, scale, shift):
+        """Every expert of block i on h (B, width): (E, B, width), the added experts last."""
+        def run(fc1, fc2):
+            return fc2(mish(fc1(mish(F.layer_norm(h, h.shape[-1:]))) * (1 + scale) + shift))
+        z = run(self.fc1[i], self.fc2[i])
+        return z if self.fc1_added is None else torch.cat([z, run(self.fc1_added[i], self.fc2_added[i])])

@@ -42,6 +42,7 @@ class PolicyConfig:
     # MoE baselines (SDP-style, MoDE-style)
     num_experts: int = 4
     top_k: int = 2
+    added_experts: int = 0  # of the E experts per layer, how many were added by upcycling (fdp_lite.adapt)
     balance_weight: float = None  # MoE load balancing; None: the kind's default (MoDE 0.01, others 0); 0: off
     # image observations (optional): () = off; (3, 84, 84) = an RGB camera image per step, encoded
     # by a small CNN (nets.vision.ImageEncoder) to image_features and appended to the joints
@@ -65,6 +66,10 @@ class PolicyConfig:
                 not 0 <= self.added_components < self.num_components:
             raise ValueError(f"added_components: got {self.added_components!r}, expected an integer in "
                              f"[0, num_components={self.num_components})")
+        if isinstance(self.added_experts, bool) or not isinstance(self.added_experts, int) or \
+                not 0 <= self.added_experts < self.num_experts:
+            raise ValueError(f"added_experts: got {self.added_experts!r}, expected an integer in "
+                             f"[0, num_experts={self.num_experts})")
         if self.router_mode not in ROUTER_MODES:
             raise ValueError(f"router_mode: got {self.router_mode!r}, expected one of {ROUTER_MODES}")
         if self.net not in NETS:

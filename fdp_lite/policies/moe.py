@@ -15,7 +15,8 @@ class MoEPolicy(Policy):
         # SDP: gates are top-k probabilities, not renormalised; MoDE: sampled in training, renormalised
         mode = self.route_on == "noise"
         self.denoiser = MoEResMLP(c.horizon * c.action_dim, self.cond_dim, c.width, c.depth, c.step_dim,
-                                  c.num_experts, c.top_k, self.route_on, sample_in_training=mode, renormalize=mode)
+                                  c.num_experts, c.top_k, self.route_on, sample_in_training=mode, renormalize=mode,
+                                  added_experts=c.added_experts)
 
     def output_fn(self, cond):
         return lambda x, t: self.run_denoiser(self.denoiser, x, t, cond)
