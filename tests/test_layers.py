@@ -17,8 +17,8 @@ LAYERS = {
     "core": {"__init__", "budget", "paths", "report", "diffusion", "normalizer", "nets"},
     "policies": {"policies", "checkpoint"},
     "worlds and data": {"envs", "toy2d", "tasks2d", "data"},
-    "loops": {"train", "evaluate", "experiments", "policy2d", "adapt", "adapt_study", "component_study", "analysis", "bench",
-              "exercises"},
+    "loops": {"train", "evaluate", "experiments", "policy2d", "adapt", "adapt_study", "component_study", "analysis",
+              "bench", "exercises"},
     "pictures": {"viz"},
     "face": {"cli", "course", "__main__"},
 }

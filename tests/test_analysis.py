@@ -1,0 +1,63 @@
+"""fdp_lite.analysis (component similarity, router traces) and the checks of notebooks 07 and 08."""
+import numpy as np
+import pytest
+import torch
+
+from fdp_lite import analysis
+from fdp_lite.adapt import upcycle
+from fdp_lite.envs import OBS_DIM, PHASES
+from fdp_lite.exercises import upcycling as ex
+from fdp_lite.policies import PolicyConfig, make_policy
+
+CFG = PolicyConfig(obs_dim=OBS_DIM, action_dim=7, width=16, depth=1, step_dim=8, router_hidden=16, num_components=3,
+                   prediction="sample")
+
+
+def fdp(cfg=CFG, seed=0):
+    torch.manual_seed(seed)
+    policy = make_policy("fdp", cfg).eval()
+    with torch.no_grad():
+        for p in policy.router.parameters():
+            p.add_(torch.randn_like(p))
+    return policy
+
+
+def test_similarity_is_one_for_a_copy_and_symmetric():
+    policy = upcycle(fdp(), source=1)  # component 3 is an exact copy of component 1
+    obs = torch.randn(6, 2, OBS_DIM)
+    sims, steps = analysis.component_similarity(policy, obs)
+    assert sims.shape == (policy.config.num_inference_steps, 4, 4) and steps == list(policy.schedule.timesteps(10))
+    assert np.allclose(sims, sims.transpose(0, 2, 1), atol=1e-5)
+    assert np.allclose(sims[:, range(4), range(4)], 1, atol=1e-5)
+    assert np.allclose(sims[:, 1, 3], 1, atol=1e-5) and not np.allclose(sims[-1, 0, 2], 1, atol=1e-3)
+
+
+def test_router_trace_follows_the_expert_episode():
+    policy = fdp()
+    trace = analysis.router_trace(policy, "reach", seed=3)
+    w = trace["weights"]
+    assert trace["success"] and w.shape == (len(trace["phases"]), 3) and np.allclose(w.sum(1), 1, atol=1e-5)
+    assert trace["obs"].shape == (len(w), 2, OBS_DIM) and np.array_equal(trace["obs"][0, 0], trace["obs"][0, 1])
+    ent = analysis.phase_entropy(trace)
+    assert set(ent) <= set(PHASES) and all(0 <= v <= np.log(3) + 1e-9 for v in ent.values())
+    assert np.isclose(analysis.entropy(np.full(5, 0.2)), np.log(5)) and analysis.entropy([1.0, 0.0]) < 1e-9
+
+
+def test_upcycle_router_check_accepts_the_reference_and_names_each_mistake():
+    assert ex.check_upcycle_router(ex.reference_upcycle_router)
+    for kind, words in (("no split", "count twice"), ("copy only", "lowered only the copy"),
+                        ("no divisor", "divisor * log 2"), ("halved", "raw")):
+        with pytest.raises(ex.ExerciseError, match="Hint") as err:
+            ex.check_upcycle_router(lambda w, b, s, d, kind=kind: ex._router_variant(w, b, s, d, kind))
+        assert words in str(err.value), (kind, str(err.value))
+    with pytest.raises(ex.ExerciseError, match=r"expected \(3, 8\) and \(3,\)"):
+        ex.check_upcycle_router(lambda w, b, s, d: (w, b))
+
+
+def test_predict_most_hurt_check():
+    assert ex.check_predict_most_hurt(ex.reference_predict_most_hurt)
+    least = lambda w: [list(w)[j] for j in np.stack(list(w.values())).argmin(0)]  # noqa: E731
+    with pytest.raises(ex.ExerciseError, match="least"):
+        ex.check_predict_most_hurt(least)
+    with pytest.raises(ex.ExerciseError, match="expected a list of"):
+        ex.check_predict_most_hurt(lambda w: "cube-red")
