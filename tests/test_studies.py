@@ -25,11 +25,17 @@ def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, cap
     assert "0 jobs to run" in capsys.readouterr().out and again["rows"] == table["rows"]
 
 
-def test_arm_adapt_tuning_chooses_a_setting(tmp_path, monkeypatch):
+def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
+    from fdp_lite.__main__ import main
+
     monkeypatch.setattr(adapt_study, "TUNING", {**adapt_study.TUNING, "strategies": (("fdp", "router"),)})
-    table = adapt_study.reproduce_arm_adapt_tuning("fast", out=tmp_path / "tune.json")
+    out = tmp_path / "tune.json"
+    assert main(["reproduce", "arm-adapt-tuning", "--budget", "fast", "--out", str(out)]) == 0
+    table = json.loads(out.read_text())
     assert len(table["rows"]) == 2 and table["choice"] in [{"steps": 10, "lr": lr} for lr in (1e-4, 1e-3)]
-    assert "50000" in table["validation"]
+    assert "50000" in table["validation"] and table["command"].startswith("python -m fdp_lite reproduce")
+    printed = capsys.readouterr().out
+    assert "fdp/router/steps 10/lr 0.001" in printed and "choice: {" in printed
 
 
 def test_matched_width_matches_the_parameter_count():
