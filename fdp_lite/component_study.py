@@ -14,6 +14,7 @@ Both commands are resumable: a row already in the table whose checkpoint matches
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from .budget import ARM_BUDGET
 from .budget import check as check_budget
@@ -30,6 +31,7 @@ from .experiments import (
     machine_info,
     results_checkpoint,
     run_jobs,
+    slug,
 )
 from .paths import REPO, build_dir, repo_relative, write_json_atomic
 from .policies import PolicyConfig, make_policy
@@ -41,15 +43,19 @@ KEEP = ("K=2", "K=3", "K=5")  # committed checkpoints (notebook 08's similarity 
 
 
 def matched_width(k, sizes, target):
-    """The component width at which FDP with `k` components has the parameter count nearest `target`."""
+    """The component width (even, 16..512) at which FDP with `k` components has the parameter count
+    nearest `target`; the count grows with the width, so a bisection finds it."""
     def params(w):
         return make_policy("fdp", PolicyConfig(**sizes, **{**ARM_POLICY, "width": w, "num_components": k})).num_params()
-    return min(range(16, 513, 2), key=lambda w: abs(params(w) - target))
+    lo, hi = 8, 256  # in units of 2: widths 16 .. 512
+    while lo < hi:  # the first width whose count reaches the target
+        mid = (lo + hi) // 2
+        lo, hi = (mid + 1, hi) if params(2 * mid) < target else (lo, mid)
+    return min({2 * max(lo - 1, 8), 2 * lo}, key=lambda w: (abs(params(w) - target), w))
 
 
 def _alone_job(args):
     """Each component of an FDP checkpoint alone, and the composition, on every task."""
-    import torch
     torch.set_num_threads(1)
     ckpt, tasks, seed, episodes = args
     policy = load_checkpoint(ckpt, kind="fdp")
@@ -90,7 +96,7 @@ def _study(name, rows, budget, out, multitask, jobs_at_once, progress, command, 
         root = build_dir("checkpoints", folder) if in_results else out.parent
         if in_results and row_name in committed:
             root = out.parent.parent / "checkpoints" / folder
-        ckpt = root / f"{_slug(row_name)}_{kind}.pt"
+        ckpt = root / f"{slug(row_name)}_{kind}.pt"
         if row_name in old.get("rows", {}) and _checkpoint_matches(ckpt, kind, 0, change, budget, tasks):
             table["rows"][row_name] = old["rows"][row_name]
         else:
@@ -125,16 +131,13 @@ def _dispatch(args):
     return _alone_job(args) if len(args) == 4 else _job(args)
 
 
-def _slug(name):
-    return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
-
 
 def reproduce_arm_components(budget="course", out=None, multitask=None, jobs_at_once=2, progress=True,
                              command=None):
     """FDP with K = 2..7 at equal steps and at matched parameters; each K = 4 component alone."""
     budget = check_budget(budget)
     out = Path(out) if out else build_dir("results") / "arm_components.json"
-    sizes = dict(obs_dim=OBS_DIM, action_dim=ACTION_SPACES["joint"], n_obs_steps=2, horizon=16, n_action_steps=8)
+    sizes = dict(obs_dim=OBS_DIM, action_dim=ACTION_SPACES["joint"])  # the windows: PolicyConfig defaults
     target = make_policy("fdp", PolicyConfig(**sizes, **ARM_POLICY)).num_params()
     rows = {}
     for k in COMPONENTS:

@@ -556,7 +556,7 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
     jobs, skipped = {}, []
     for name, change in study["rows"].items():
         recipe = {**study["base"], **change, **scale}
-        ckpt = ckpt_dir / f"{_slug(name)}.pt"
+        ckpt = ckpt_dir / f"{slug(name)}.pt"
         kind = study["policy"]
         train_recipe = {k: v for k, v in recipe.items()}
         samplers = {"eval": None, **({k: v for k, v in study["eval_only"].items()} if name == "base" else {})}
@@ -588,5 +588,6 @@ def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=Tru
     return table
 
 
-def _slug(name):
+def slug(name):
+    """A file-name-safe form of a row name: lower case, non-alphanumerics as underscores."""
     return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
