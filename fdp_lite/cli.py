@@ -1,4 +1,4 @@
-"""Command line: python -m fdp_lite {course, bench, tasks, collect, eval, render, train, adapt, reproduce}.
+"""Command line: python -m fdp_lite {course, grade, bench, tasks, collect, eval, render, train, adapt, reproduce}.
 
 The face of the library: every subcommand's arguments are parsed and typed here, and each
 command calls the library function that does the work, then prints its result (a table, or
@@ -60,6 +60,12 @@ def build_parser():
     p.add_argument("--dir", default=None, help="folder of notebooks (default: the course's notebooks/)")
     p.add_argument("--inline-plots", action="store_true",
                    help="embed rerun viewers in the executed notebooks (~23 MB each); default: .rrd files only")
+    p = sub.add_parser("grade", help="execute a learner's notebook and grade its exercises (exit 0: all passed)")
+    p.add_argument("notebook", nargs="?", help="the notebook, e.g. notebooks/01_ddpm_from_scratch_2d.ipynb")
+    p.add_argument("--budget", choices=BUDGETS, default="fast",
+                   help="the budget the notebook runs at (default fast: the checks do not depend on it)")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--list", action="store_true", help="list every exercise of the course and what its check tries")
     p = sub.add_parser("bench", help="performance figures, measured side by side")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--repeats", type=at_least(1), default=30)
@@ -139,6 +145,30 @@ def course_command(args):
 
     records = run_course(args.budget, args.only, args.inline_plots, args.dir or NOTEBOOKS)
     return 0 if all(r["status"] == "ok" for r in records) else 1
+
+
+def grade_command(args):
+    from .grade import catalogue, grade  # nbclient, nbformat: only for this command
+
+    if args.list:
+        rows = catalogue()
+        if args.json:
+            print(json.dumps(rows, indent=1, ensure_ascii=False))
+        else:
+            table(rows, title=f"{len(rows)} exercises")
+        return 0
+    if not args.notebook:
+        raise ValueError("notebook: got none, expected a notebook path (or --list)")
+    result = grade(args.notebook, args.budget)
+    if args.json:
+        print(json.dumps(result, indent=1, ensure_ascii=False))
+    else:
+        table([{k: r[k] for k in ("exercise", "status", "message")} for r in result["exercises"]],
+              title=f"{result['notebook']}: {sum(r['status'] == 'passed' for r in result['exercises'])} of "
+                    f"{len(result['exercises'])} exercises passed")
+        if result["status"] != "ok":
+            print(f"the notebook failed at {result['error']}")
+    return 0 if result["passed"] else 1
 
 
 def bench_command(args):
@@ -349,6 +379,7 @@ def reproduce_command(args):
     return 0
 
 
-COMMANDS = {"course": course_command, "bench": bench_command, "tasks": tasks_command, "collect": collect_command,
+COMMANDS = {"course": course_command, "grade": grade_command, "bench": bench_command, "tasks": tasks_command,
+            "collect": collect_command,
             "eval": eval_command, "render": render_command, "train": train_command, "adapt": adapt_command,
             "reproduce": reproduce_command}

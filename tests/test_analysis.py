@@ -7,6 +7,7 @@ from fdp_lite import analysis
 from fdp_lite.adapt import upcycle
 from fdp_lite.envs import OBS_DIM, PHASES
 from fdp_lite.exercises import upcycling as ex
+from fdp_lite.exercises.solutions import upcycling as solutions_upcycling
 from fdp_lite.policies import PolicyConfig, make_policy
 
 CFG = PolicyConfig(obs_dim=OBS_DIM, action_dim=7, width=16, depth=1, step_dim=8, router_hidden=16, num_components=3,
@@ -44,20 +45,20 @@ def test_router_trace_follows_the_expert_episode():
 
 
 def test_upcycle_router_check_accepts_the_reference_and_names_each_mistake():
-    assert ex.check_upcycle_router(ex.reference_upcycle_router)
+    assert ex.check_upcycle_router.strict_check(solutions_upcycling.upcycle_router)
     for kind, words in (("no split", "count twice"), ("copy only", "lowered only the copy"),
                         ("no divisor", "divisor * log 2"), ("halved", "raw")):
         with pytest.raises(ex.ExerciseError, match="Hint") as err:
-            ex.check_upcycle_router(lambda w, b, s, d, kind=kind: ex._router_variant(w, b, s, d, kind))
+            ex.check_upcycle_router.strict_check(lambda w, b, s, d, kind=kind: ex._router_variant(w, b, s, d, kind))
         assert words in str(err.value), (kind, str(err.value))
     with pytest.raises(ex.ExerciseError, match=r"expected \(3, 8\) and \(3,\)"):
-        ex.check_upcycle_router(lambda w, b, s, d: (w, b))
+        ex.check_upcycle_router.strict_check(lambda w, b, s, d: (w, b))
 
 
 def test_predict_most_hurt_check():
-    assert ex.check_predict_most_hurt(ex.reference_predict_most_hurt)
+    assert ex.check_predict_most_hurt.strict_check(solutions_upcycling.predict_most_hurt)
     least = lambda w: [list(w)[j] for j in np.stack(list(w.values())).argmin(0)]  # noqa: E731
     with pytest.raises(ex.ExerciseError, match="least"):
-        ex.check_predict_most_hurt(least)
+        ex.check_predict_most_hurt.strict_check(least)
     with pytest.raises(ex.ExerciseError, match="expected a list of"):
-        ex.check_predict_most_hurt(lambda w: "cube-red")
+        ex.check_predict_most_hurt.strict_check(lambda w: "cube-red")

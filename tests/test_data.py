@@ -170,14 +170,14 @@ def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
     from fdp_lite.exercises import ExerciseError
     from fdp_lite.exercises import data as ex
 
-    assert ex.check_window_episode(data.window_episode)
+    assert ex.check_window_episode.strict_check(data.window_episode)
 
     def no_padding(obs, action, To, H, Ta):  # windows only where the episode is long enough
         starts = range(0, len(obs) - H + 1)
         return np.stack([obs[s:s + To] for s in starts]), np.stack([action[s:s + H] for s in starts])
 
     with pytest.raises(ExerciseError, match="expected .* = T - H \\+ To \\+ Ta - 1"):
-        ex.check_window_episode(no_padding)
+        ex.check_window_episode.strict_check(no_padding)
 
     def zero_padding(obs, action, To, H, Ta):
         o, a = data.window_episode(obs, action, To, H, Ta)
@@ -186,7 +186,7 @@ def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
         return o, a
 
     with pytest.raises(ExerciseError, match="repeating the last frame"):
-        ex.check_window_episode(zero_padding)
+        ex.check_window_episode.strict_check(zero_padding)
 
 
 def test_collect_records_the_same_actions_as_end_effector_targets(tmp_path):

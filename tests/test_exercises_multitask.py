@@ -5,6 +5,7 @@ import torch
 
 from fdp_lite.exercises import ExerciseError
 from fdp_lite.exercises import multitask as ex
+from fdp_lite.exercises.solutions import multitask as solutions_multitask
 from fdp_lite.policies import FactorizedDiffusionPolicy, PolicyConfig
 
 
@@ -35,20 +36,20 @@ def test_forgetting_relative_actions_gets_its_hint():
     def no_absolute(policy, obs, num_steps, generator):  # unnormalized, but still relative to the current pose
         return ex._variant(policy, obs, num_steps, generator, absolute=False)
     with pytest.raises(ExerciseError, match="relative to the current pose"):
-        ex.check_sample_ddim(no_absolute)
+        ex.check_sample_ddim.strict_check(no_absolute)
 
 
 def test_accepts_the_reference_and_a_hand_written_loop():
     torch.set_num_threads(1)
-    assert ex.check_sample_ddim(ex.reference_sample_ddim)
-    assert ex.check_sample_ddim(hand_written, policy=small_fdp())
+    assert ex.check_sample_ddim.strict_check(solutions_multitask.fdp_sample_ddim)
+    assert ex.check_sample_ddim.strict_check(hand_written, policy=small_fdp())
 
 
 def test_reference_equals_policy_sample():
     policy = small_fdp(1)
     obs = torch.randn(5, 2, 4)
     want = policy.sample(obs, sampler="ddim", num_steps=7, generator=torch.Generator().manual_seed(3))
-    got = ex.reference_sample_ddim(policy, obs, 7, torch.Generator().manual_seed(3))
+    got = solutions_multitask.fdp_sample_ddim(policy, obs, 7, torch.Generator().manual_seed(3))
     assert torch.allclose(got, want, atol=1e-6)
 
 
@@ -61,21 +62,22 @@ def test_reference_equals_policy_sample():
 ])
 def test_rejects_wrong_answers_with_a_hint(kwargs, hint):
     with pytest.raises(ExerciseError, match=hint):
-        ex.check_sample_ddim(lambda p, o, n, g: ex._variant(p, o, n, g, **kwargs))
+        ex.check_sample_ddim.strict_check(lambda p, o, n, g: ex._variant(p, o, n, g, **kwargs))
 
 
 def test_rejects_a_wrong_shape_and_reports_a_crash():
     with pytest.raises(ExerciseError, match="shape"):
-        ex.check_sample_ddim(lambda p, o, n, g: ex.reference_sample_ddim(p, o, n, g)[:, :1])
+        ex.check_sample_ddim.strict_check(lambda p, o, n, g: solutions_multitask.fdp_sample_ddim(p, o, n, g)[:, :1])
     with pytest.raises(ExerciseError, match="raised ZeroDivisionError"):
-        ex.check_sample_ddim(lambda p, o, n, g: 1 / 0)
+        ex.check_sample_ddim.strict_check(lambda p, o, n, g: 1 / 0)
 
 
 def test_fresh_noise_is_rejected():  # x_T not drawn from the given generator
     with pytest.raises(ExerciseError, match="draw x_T"):
-        ex.check_sample_ddim(lambda p, o, n, g: ex.reference_sample_ddim(p, o, n, torch.Generator().manual_seed(12345)))
+        fresh = lambda p, o, n, g: solutions_multitask.fdp_sample_ddim(p, o, n, torch.Generator().manual_seed(12345))
+        ex.check_sample_ddim.strict_check(fresh)
 
 
 def test_rejects_a_non_fdp_policy():
     with pytest.raises(ValueError, match="FactorizedDiffusionPolicy"):
-        ex.check_sample_ddim(ex.reference_sample_ddim, policy=object())
+        ex.check_sample_ddim.strict_check(solutions_multitask.fdp_sample_ddim, policy=object())

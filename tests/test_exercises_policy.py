@@ -4,10 +4,11 @@ import pytest
 
 from fdp_lite.exercises import ExerciseError
 from fdp_lite.exercises import policy as ex
+from fdp_lite.exercises.solutions import policy as solutions_policy
 
 
 def test_accepts_the_reference_and_a_hand_written_queue():
-    assert ex.check_executed_actions(ex.reference_executed_actions)
+    assert ex.check_executed_actions.strict_check(solutions_policy.executed_actions)
 
     def queue(chunks, To, Ta, T):  # the loop a learner would write
         out = []
@@ -17,12 +18,12 @@ def test_accepts_the_reference_and_a_hand_written_queue():
                     out.append(a)
         return np.array(out).reshape(T, chunks.shape[-1])
 
-    assert ex.check_executed_actions(queue)
+    assert ex.check_executed_actions.strict_check(queue)
 
 
 def test_reference_on_a_small_case():
     chunks = np.arange(2 * 4 * 1, dtype=float).reshape(2, 4, 1)  # chunk 0: 0..3, chunk 1: 4..7
-    np.testing.assert_array_equal(ex.reference_executed_actions(chunks, 2, 2, 3)[:, 0], [1, 2, 5])
+    np.testing.assert_array_equal(solutions_policy.executed_actions(chunks, 2, 2, 3)[:, 0], [1, 2, 5])
 
 
 @pytest.mark.parametrize("wrong, hint", [
@@ -33,7 +34,7 @@ def test_reference_on_a_small_case():
 ])
 def test_rejects_wrong_answers_with_a_hint(wrong, hint):
     with pytest.raises(ExerciseError, match=hint):
-        ex.check_executed_actions(wrong)
+        ex.check_executed_actions.strict_check(wrong)
 
 
 def test_reports_a_crash_as_an_exercise_error():
@@ -41,4 +42,4 @@ def test_reports_a_crash_as_an_exercise_error():
         raise RuntimeError("boom")
 
     with pytest.raises(ExerciseError, match="raised RuntimeError: boom"):
-        ex.check_executed_actions(crash)
+        ex.check_executed_actions.strict_check(crash)

@@ -20,7 +20,7 @@ LAYERS = {
     "loops": {"train", "evaluate", "experiments", "policy2d", "adapt", "adapt_study", "component_study", "analysis",
               "bench", "exercises"},
     "pictures": {"viz"},
-    "face": {"cli", "course", "__main__"},
+    "face": {"cli", "course", "grade", "__main__"},
 }
 ORDER = list(LAYERS)
 

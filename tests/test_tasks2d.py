@@ -7,6 +7,7 @@ import torch
 from fdp_lite import tasks2d
 from fdp_lite.exercises import fdp as ex
 from fdp_lite.exercises._check import ExerciseError
+from fdp_lite.exercises.solutions import fdp as solutions_fdp
 from fdp_lite.toy2d import energy_distance
 
 
@@ -110,8 +111,8 @@ def test_other_bad_input_is_named():
 
 # ------------------------------------------------------------------ exercises
 def test_exercise_checks_accept_the_reference(capsys):
-    assert ex.check_compose(ex.reference_compose) is True
-    assert ex.check_affine(ex.reference_affine) is True
+    assert ex.check_compose(solutions_fdp.compose_eps) is solutions_fdp.compose_eps
+    assert ex.check_affine(solutions_fdp.affine_weights) is solutions_fdp.affine_weights
     out = capsys.readouterr().out
     assert "[ok] exercise 'compose_eps' passed" in out and "[ok] exercise 'affine_weights' passed" in out
 
@@ -120,7 +121,7 @@ def test_exercise_checks_leave_the_global_rng_alone():
     torch.manual_seed(123)
     want = torch.rand(3)
     torch.manual_seed(123)
-    ex.check_compose(ex.reference_compose)
+    ex.check_compose.strict_check(solutions_fdp.compose_eps)
     assert torch.equal(torch.rand(3), want)
 
 
@@ -135,7 +136,7 @@ def test_exercise_checks_leave_the_global_rng_alone():
 ])
 def test_compose_check_rejects_wrong_answers_with_a_hint(wrong, hint):
     with pytest.raises(ExerciseError, match="compose_eps") as info:
-        ex.check_compose(wrong)
+        ex.check_compose.strict_check(wrong)
     assert hint in str(info.value)
 
 
@@ -147,5 +148,5 @@ def test_compose_check_rejects_wrong_answers_with_a_hint(wrong, hint):
 ])
 def test_affine_check_rejects_wrong_answers_with_a_hint(wrong, hint):
     with pytest.raises(ExerciseError, match="affine_weights") as info:
-        ex.check_affine(wrong)
+        ex.check_affine.strict_check(wrong)
     assert hint in str(info.value)

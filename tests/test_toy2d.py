@@ -13,6 +13,8 @@ from fdp_lite.diffusion import NoiseSchedule
 from fdp_lite.exercises import ExerciseError
 from fdp_lite.exercises import ddpm as ex_ddpm
 from fdp_lite.exercises import poe as ex_poe
+from fdp_lite.exercises.solutions import ddpm as solutions_ddpm
+from fdp_lite.exercises.solutions import poe as solutions_poe
 from fdp_lite.toy2d import distributions, grid, mcmc, metrics
 
 REPO = Path(__file__).resolve().parent.parent
@@ -242,43 +244,43 @@ def test_corrector_bad_input():
 
 # -- exercise checks -----------------------------------------------------------------------------
 def test_ddpm_checks_accept_reference_and_reject_wrong(capsys):
-    assert ex_ddpm.check_q_sample(ex_ddpm.reference_q_sample)
-    assert ex_ddpm.check_ddpm_step(ex_ddpm.reference_ddpm_step)
+    assert ex_ddpm.check_q_sample.strict_check(solutions_ddpm.q_sample)
+    assert ex_ddpm.check_ddpm_step.strict_check(solutions_ddpm.ddpm_step)
 
     def no_sqrt(x0, t, noise, ab):
         a = ab[t].view(-1, *([1] * (x0.dim() - 1)))
         return a * x0 + (1 - a) * noise
 
     with pytest.raises(ExerciseError, match="square roots"):
-        ex_ddpm.check_q_sample(no_sqrt)
+        ex_ddpm.check_q_sample.strict_check(no_sqrt)
 
     def mean_only(eps, t, x_t, ab, noise):
-        return ex_ddpm.reference_ddpm_step(eps, t, x_t, ab, torch.zeros_like(noise))
+        return solutions_ddpm.ddpm_step(eps, t, x_t, ab, torch.zeros_like(noise))
 
     with pytest.raises(ExerciseError, match="add σ_t"):
-        ex_ddpm.check_ddpm_step(mean_only)
+        ex_ddpm.check_ddpm_step.strict_check(mean_only)
     with pytest.raises(ExerciseError, match="raised"):
-        ex_ddpm.check_ddpm_step(lambda *a: 1 / 0)
+        ex_ddpm.check_ddpm_step.strict_check(lambda *a: 1 / 0)
 
 
 def test_poe_checks_accept_reference_and_reject_wrong():
-    assert ex_poe.check_product_of_gaussians(ex_poe.reference_product_of_gaussians)
-    assert ex_poe.check_composed_eps(T.composed_eps)
+    assert ex_poe.check_product_of_gaussians.strict_check(solutions_poe.product_of_gaussians)
+    assert ex_poe.check_composed_eps.strict_check(T.composed_eps)
 
     with pytest.raises(ExerciseError, match="precisions"):
-        ex_poe.check_product_of_gaussians(lambda m1, c1, m2, c2, w1, w2: ((m1 + m2) / 2, c1 + c2))
+        ex_poe.check_product_of_gaussians.strict_check(lambda m1, c1, m2, c2, w1, w2: ((m1 + m2) / 2, c1 + c2))
 
     def unweighted(m1, c1, m2, c2, w1, w2):
-        return ex_poe.reference_product_of_gaussians(m1, c1, m2, c2)
+        return solutions_poe.product_of_gaussians(m1, c1, m2, c2)
 
     with pytest.raises(ExerciseError, match="weights"):
-        ex_poe.check_product_of_gaussians(unweighted)
+        ex_poe.check_product_of_gaussians.strict_check(unweighted)
 
     def normalized(fns, ws):
         return lambda x, t: sum(w * f(x, t) for w, f in zip(ws, fns)) / sum(ws)
 
     with pytest.raises(ExerciseError, match="do not normalize"):
-        ex_poe.check_composed_eps(normalized)
+        ex_poe.check_composed_eps.strict_check(normalized)
 
 
 # -- layout: one concept per module, a world that knows no learner ----------------------------------

@@ -10,6 +10,7 @@ import pytest
 
 from fdp_lite.exercises import tools as ex
 from fdp_lite.exercises._check import ExerciseError
+from fdp_lite.exercises.solutions import tools as solutions_tools
 from fdp_lite.viz import plots
 
 
@@ -203,16 +204,16 @@ def test_mujoco_pose_frames_pose_mocap_bodies_and_set_camera_checks_its_position
 
 
 def test_contact_time_check_accepts_the_reference():
-    assert ex.check_contact_time(ex.reference_contact_time) is True
+    assert ex.check_contact_time.strict_check(solutions_tools.contact_time)
 
 
 def test_contact_time_check_rejects_a_wrong_answer_with_a_hint():
     with pytest.raises(ExerciseError, match="lowest point"):
-        ex.check_contact_time(lambda h0, r, g: np.sqrt(2 * h0 / g))  # forgot the radius
+        ex.check_contact_time.strict_check(lambda h0, r, g: np.sqrt(2 * h0 / g))  # forgot the radius
     with pytest.raises(ExerciseError, match="raised ZeroDivisionError"):
-        ex.check_contact_time(lambda h0, r, g: 1 / 0)
+        ex.check_contact_time.strict_check(lambda h0, r, g: 1 / 0)
     with pytest.raises(ExerciseError, match="expected a number"):
-        ex.check_contact_time(lambda h0, r, g: "soon")
+        ex.check_contact_time.strict_check(lambda h0, r, g: "soon")
 
 
 def test_check_against_mujoco():

@@ -11,7 +11,8 @@ episode (Diffusion Policy's padding).
 import numpy as np
 
 from .. import data
-from ._check import ExerciseError, expect, passed
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import data as solutions
 
 
 def _as_array(x, what, name):
@@ -22,6 +23,9 @@ def _as_array(x, what, name):
     return x
 
 
+@exercise('04', solutions.window_episode,
+          '20 random episodes and window sizes (To = 1..3, H = 8, 16) against data.window_episode, '
+          'padding at both ends')
 def check_window_episode(fn, trials=20, seed=0):
     """Compare the learner's window_episode(obs, action, To, H, Ta) with fdp_lite.data.window_episode."""
     name = "window_episode"

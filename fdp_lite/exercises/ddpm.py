@@ -9,28 +9,10 @@ without clipping the predicted clean sample, i.e. `NoiseSchedule(clip_sample=Fal
 import torch
 
 from ..diffusion import NoiseSchedule
-from ._check import ExerciseError, expect, passed
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import ddpm as solutions
 
 ATOL = 1e-5
-
-
-def reference_q_sample(x0, t, noise, alphas_cumprod):
-    """x_t = √ᾱ_t x_0 + √(1-ᾱ_t) ε, with ᾱ_t = alphas_cumprod[t] per row of the batch."""
-    ab = alphas_cumprod[t].view(-1, *([1] * (x0.dim() - 1)))
-    return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
-
-
-def reference_ddpm_step(eps, t, x_t, alphas_cumprod, noise):
-    """x_{t-1} = (x_t - β_t/√(1-ᾱ_t) ε)/√α_t + σ_t z, σ_t² = β_t (1-ᾱ_{t-1})/(1-ᾱ_t); no noise at t = 0."""
-    ab_t = alphas_cumprod[t]
-    ab_prev = alphas_cumprod[t - 1] if t > 0 else torch.tensor(1.0)
-    alpha_t = ab_t / ab_prev
-    beta_t = 1 - alpha_t
-    mean = (x_t - beta_t / (1 - ab_t).sqrt() * eps) / alpha_t.sqrt()
-    if t == 0:
-        return mean
-    var = beta_t * (1 - ab_prev) / (1 - ab_t)
-    return mean + var.sqrt() * noise
 
 
 def _call(fn, name, *args):
@@ -51,6 +33,8 @@ def _compare(name, got, want, what):
     return err
 
 
+@exercise('01', solutions.q_sample,
+          '20 random batches (points and action chunks, cosine and linear schedules, t = 0 and t = 99)')
 def check_q_sample(q_sample, trials=20, seed=0):
     """Compare the learner's q_sample(x0, t, noise, alphas_cumprod) with NoiseSchedule.q_sample."""
     name = "q_sample"
@@ -82,6 +66,8 @@ def check_q_sample(q_sample, trials=20, seed=0):
     return passed(name, f"{trials} random batches match NoiseSchedule.q_sample (max error {worst:.1e})")
 
 
+@exercise('01', solutions.ddpm_step,
+          '24 random steps against NoiseSchedule.ddpm_step, t = 0 (no noise) and t = 99 included')
 def check_ddpm_step(ddpm_step, trials=24, seed=0):
     """Compare ddpm_step(eps, t, x_t, alphas_cumprod, noise) with NoiseSchedule(clip_sample=False).ddpm_step."""
     name = "ddpm_step"

@@ -9,23 +9,13 @@ import torch
 from torch import nn
 
 from ..policies import FactorizedDiffusionPolicy, PolicyConfig, Router
-from ._check import ExerciseError, expect, passed
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import fdp as solutions
 
 TOL = 1e-5
 
 
 # ------------------------------------------------------------------ reference answers
-def reference_compose(component_eps, weights):
-    """Σ_i w_i ε_i: component ε (K, B, ...) and weights (B, K) → (B, ...)."""
-    return torch.einsum("bk,kb...->b...", weights, component_eps)
-
-
-def reference_affine(logits):
-    """FDP's affine router normalisation: logits − mean(logits) + 1/K, along the last dim (sums to 1)."""
-    k = logits.shape[-1]
-    return logits - logits.mean(-1, keepdim=True) + 1.0 / k
-
-
 # ------------------------------------------------------------------ helpers
 def _call(fn, name, *args):
     try:
@@ -98,6 +88,8 @@ def _compose_hint(got, eps, w, want):
     return ""
 
 
+@exercise('03', solutions.compose_eps,
+          'random small FDPs (K = 1..4; softmax, raw and affine weights) against eps_fn(cond, weights=W)')
 def check_compose(fn, seed=0):
     """fn(component_eps (K, B, H, Da), weights (B, K)) -> the composed ε (B, H, Da) = Σ_i w_i ε_i.
 
@@ -142,6 +134,8 @@ def _affine_hint(got, logits):
     return ""
 
 
+@exercise('03', solutions.affine_weights,
+          "random logits (K = 1..6), logits summing to 0 and equal logits, against Router(mode='affine')")
 def check_affine(fn, seed=0):
     """fn(logits (B, K)) -> FDP's affine weights, logits − mean + 1/K per row.
 

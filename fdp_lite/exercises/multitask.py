@@ -18,28 +18,13 @@ identity) and, when given, on `policy` (e.g. the notebook's trained checkpoint).
 import torch
 
 from ..policies import FactorizedDiffusionPolicy, PolicyConfig
-from ._check import ExerciseError, expect, passed
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import multitask as solutions
 
 TOL = 1e-5
 
 
 # ------------------------------------------------------------------ reference answer
-@torch.no_grad()
-def reference_sample_ddim(policy, obs, num_steps, generator):
-    """Algorithm 2 with DDIM (eta = 0): the same numbers as policy.sample(obs, "ddim", num_steps, generator=...)."""
-    c = policy.config
-    obs = policy.check_obs(obs)
-    x = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)  # x_T
-    cond = policy.features(obs)                  # (B, To·Do) normalized observation features
-    w = policy.router(cond)                      # (B, K): once per chunk
-
-    def eps_fn(x_t, t):                          # Σ_i w_i ε_i
-        return torch.einsum("bk,kb...->b...", w, policy.component_eps(x_t, t, cond))
-
-    x = policy.schedule.sample(eps_fn, x, "ddim", num_steps)   # the library's reverse-diffusion loop
-    return policy.absolute(obs, policy.normalizer.unnormalize(x, "action"))
-
-
 # ------------------------------------------------------------------ wrong answers the hints recognise
 # (a learner may write the loop by hand: these model its usual mistakes, loop ones included)
 @torch.no_grad()
@@ -115,6 +100,9 @@ def _random_policies(seed):
     return out
 
 
+@exercise('06', solutions.fdp_sample_ddim,
+          "random FDPs (softmax, raw, affine routers; non-identity normalizers) and the notebook's "
+          "checkpoint, at 10 and 4 DDIM steps, against policy.sample")
 def check_sample_ddim(fn, policy=None, num_steps=(10, 4), seed=0, batch=4):
     """fn(policy, obs, num_steps, generator) -> (B, H, Da), compared with
     policy.sample(obs, sampler="ddim", num_steps=n, generator=Generator().manual_seed(s)) to 1e-5."""

@@ -9,11 +9,12 @@ The references are `fdp_lite.toy2d.product_of_gaussians` and `fdp_lite.toy2d.com
 import torch
 
 from .. import toy2d
-from ._check import ExerciseError, expect, passed
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import poe as solutions
 
 
-def reference_product_of_gaussians(mu1, cov1, mu2, cov2, w1=1.0, w2=1.0):
-    """Precisions add (weighted): Λ = w1 Σ1⁻¹ + w2 Σ2⁻¹, mean = Λ⁻¹ (w1 Σ1⁻¹ μ1 + w2 Σ2⁻¹ μ2)."""
+def _library_product(mu1, cov1, mu2, cov2, w1=1.0, w2=1.0):
+    """The closed form, from the library: toy2d.product_of_gaussians."""
     g = toy2d.product_of_gaussians([toy2d.Gaussian(mu1, cov=cov1), toy2d.Gaussian(mu2, cov=cov2)], [w1, w2])
     return g.means[0], g.covs[0]
 
@@ -23,6 +24,8 @@ def _random_cov(g, scale):
     return a @ a.T + 0.05 * scale**2 * torch.eye(2)
 
 
+@exercise('02', solutions.product_of_gaussians,
+          '20 random Gaussian pairs, half of them with weights, against the closed form')
 def check_product_of_gaussians(fn, trials=20, seed=0):
     """Compare fn(mu1, cov1, mu2, cov2, w1, w2) -> (mean (2,), cov (2, 2)) with the closed form."""
     name = "product_of_gaussians"
@@ -44,7 +47,7 @@ def check_product_of_gaussians(fn, trials=20, seed=0):
         mean, cov = (torch.as_tensor(v, dtype=torch.float32) for v in out)
         expect(mean.shape == (2,) and cov.shape == (2, 2), name,
                f"got mean of shape {tuple(mean.shape)} and cov of shape {tuple(cov.shape)}, expected (2,) and (2, 2)")
-        want_mean, want_cov = reference_product_of_gaussians(mu1, cov1, mu2, cov2, w1, w2)
+        want_mean, want_cov = _library_product(mu1, cov1, mu2, cov2, w1, w2)
         err = max(float((mean - want_mean).abs().max()), float((cov - want_cov).abs().max()))
         if err > 1e-4 * max(1.0, float(want_cov.abs().max()), float(want_mean.abs().max())):
             hint = ""
@@ -52,7 +55,7 @@ def check_product_of_gaussians(fn, trials=20, seed=0):
                 hint = " Hint: a product adds precisions (inverse covariances), not covariances."
             elif torch.allclose(mean, (w1 * mu1 + w2 * mu2) / (w1 + w2), atol=1e-4):
                 hint = " Hint: the mean is precision-weighted: Λ⁻¹(w1 Σ1⁻¹ μ1 + w2 Σ2⁻¹ μ2), not a plain average."
-            elif i >= trials // 2 and torch.allclose(cov, reference_product_of_gaussians(mu1, cov1, mu2, cov2)[1],
+            elif i >= trials // 2 and torch.allclose(cov, _library_product(mu1, cov1, mu2, cov2)[1],
                                                      atol=1e-4):
                 hint = " Hint: the weights w1, w2 multiply each precision: N^w has precision w Σ⁻¹."
             raise ExerciseError(f"exercise '{name}': trial {i} (w = {w1:.2f}, {w2:.2f}) differs from the closed form "
@@ -61,6 +64,8 @@ def check_product_of_gaussians(fn, trials=20, seed=0):
     return passed(name, f"{trials} random pairs (half of them weighted) match the closed form (max error {worst:.1e})")
 
 
+@exercise('02', solutions.composed_eps,
+          '1 to 3 models, weights summing to more, less and exactly 1, negative ones included')
 def check_composed_eps(fn, seed=0):
     """fn(eps_fns, weights) must return eps_fn(x, t) = Σ_i w_i ε_i(x, t), for any number of models."""
     name = "composed_eps"

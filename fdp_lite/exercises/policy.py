@@ -7,24 +7,12 @@ The policy plans N chunks one after another; from each it executes chunk[To-1 : 
 (the first executed action is the one aligned with the newest of the To observations), then
 re-plans. The episode ends after T <= N·Ta steps, possibly in the middle of the last chunk's
 executed slice. The learner returns the T actions the environment received, in order; the
-check compares with `reference_executed_actions` on random chunk stacks and window sizes.
+check compares with `solutions.executed_actions` on random chunk stacks and window sizes.
 """
 import numpy as np
 
-from ._check import ExerciseError, expect, passed
-
-
-def reference_executed_actions(chunks, To, Ta, T):
-    """The T actions executed from the planned chunks (N, H, Da): chunk[To-1:To-1+Ta] each, in order."""
-    chunks = np.asarray(chunks)
-    if chunks.ndim != 3:
-        raise ValueError(f"chunks: got shape {chunks.shape}, expected (N, H, Da)")
-    N, H, _ = chunks.shape
-    if To < 1 or Ta < 1 or To - 1 + Ta > H:
-        raise ValueError(f"To, Ta: got To={To}, Ta={Ta}, expected To >= 1, Ta >= 1, To - 1 + Ta <= H={H}")
-    if not 0 <= T <= N * Ta:
-        raise ValueError(f"T: got {T}, expected 0 <= T <= N*Ta = {N * Ta}")
-    return chunks[:, To - 1:To - 1 + Ta].reshape(N * Ta, -1)[:T]
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import policy as solutions
 
 
 def _hint(chunks, To, Ta, T, got):
@@ -47,6 +35,8 @@ def _hint(chunks, To, Ta, T, got):
     return None
 
 
+@exercise('05', solutions.executed_actions,
+          '25 random chunk stacks (To, Ta, H, Da varied), episodes that end inside a chunk')
 def check_executed_actions(fn, trials=25, seed=0):
     """Compare the learner's executed_actions(chunks, To, Ta, T) with the reference queue."""
     name = "executed_actions"
@@ -61,7 +51,7 @@ def check_executed_actions(fn, trials=25, seed=0):
         cases.append((N, To, H, Ta, Da, T))
     for N, To, H, Ta, Da, T in cases:
         chunks = rng.normal(size=(N, H, Da)).astype(np.float32)
-        want = reference_executed_actions(chunks, To, Ta, T)
+        want = solutions.executed_actions(chunks, To, Ta, T)
         case = f"N={N} chunks, To={To}, H={H}, Ta={Ta}, T={T}"
         try:
             out = fn(chunks.copy(), To, Ta, T)

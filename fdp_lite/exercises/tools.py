@@ -4,7 +4,8 @@ from importlib import metadata
 
 import numpy as np
 
-from ._check import ExerciseError, expect, passed
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import tools as solutions
 
 G = 9.81  # m/s^2, MuJoCo's default gravity is (0, 0, -9.81)
 
@@ -54,23 +55,12 @@ def check_install(required=("torch", "mujoco", "dm-control", "meshcat", "rerun-s
             if tested and not version.startswith(tested):
                 note = f"tested with {tested}"
         rows.append({"package": name, "version": version or "-", "note": note})
-    passed("install", f"{sum(v is not None for v in versions.values())} packages import")
+    print(f"[ok] install: {sum(v is not None for v in versions.values())} packages import")
     return rows
 
 
-def reference_contact_time(h0, radius, g=G):
-    """Seconds until a ball released at rest, centre at height h0, first touches the plane z = 0.
-
-    Its lowest point starts h0 - radius above the plane and falls (1/2) g t^2.
-    """
-    h0, radius, g = float(h0), float(radius), float(g)
-    if radius <= 0 or g <= 0:
-        raise ValueError(f"radius, g: got {radius}, {g}, expected both > 0")
-    if h0 < radius:
-        raise ValueError(f"h0: got {h0}, expected at least the radius {radius} (the ball starts above the floor)")
-    return math.sqrt(2.0 * (h0 - radius) / g)
-
-
+@exercise('00', solutions.contact_time,
+          "two dozen fixed and random (h0, radius, g), the Moon's gravity and a ball starting on the floor included")
 def check_contact_time(fn, n_random=20, seed=0):
     """fn(h0, radius, g) -> seconds to first contact; compared with the reference on fixed and
     random cases, to a relative 1e-6."""
@@ -80,7 +70,7 @@ def check_contact_time(fn, n_random=20, seed=0):
     cases += [(float(r + rng.uniform(0, 3)), float(r), float(rng.uniform(1, 25)))
               for r in rng.uniform(0.01, 0.5, size=n_random)]
     for h0, r, g in cases:
-        want = reference_contact_time(h0, r, g)
+        want = solutions.contact_time(h0, r, g)
         try:
             got = fn(h0, r, g)
         except Exception as exc:
@@ -113,4 +103,5 @@ def check_against_mujoco(t_formula, t_mujoco, dt):
     expect(gap <= 2 * dt + 1e-9, name,
            f"formula says {t_formula:.4f} s, MuJoCo {t_mujoco:.4f} s: {gap:.4f} s apart, expected within "
            f"2 timesteps ({2 * dt:.4f} s)")
-    return passed(name, f"{t_formula:.4f} s vs {t_mujoco:.4f} s, {gap / dt:.2f} timesteps apart")
+    print(f"[ok] {name}: {t_formula:.4f} s vs {t_mujoco:.4f} s, {gap / dt:.2f} timesteps apart")
+    return True

@@ -24,26 +24,13 @@ import torch
 
 from ..adapt import upcycle
 from ..policies import FactorizedDiffusionPolicy, PolicyConfig
-from ._check import ExerciseError, expect, passed
+from ._check import ExerciseError, exercise, expect, passed
+from .solutions import upcycling as solutions
 
 TOL = 1e-5
 
 
 # ------------------------------------------------------------------ reference answers
-def reference_upcycle_router(weight, bias, source, divisor):
-    """The new last router layer: the source's row copied, both logits lowered by log 2."""
-    b = bias.clone()
-    b[source] -= divisor * math.log(2)
-    return torch.cat([weight, weight[source:source + 1]]), torch.cat([b, b[source:source + 1]])
-
-
-def reference_predict_most_hurt(weights):
-    """For each component i, the task with the largest mean router weight w_i."""
-    tasks = list(weights)
-    w = np.stack([np.asarray(weights[t], np.float64) for t in tasks])  # (tasks, K)
-    return [tasks[j] for j in w.argmax(0)]
-
-
 # ------------------------------------------------------------------ wrong answers the hints recognise
 def _router_variant(weight, bias, source, divisor, kind):
     b = bias.clone()
@@ -98,6 +85,9 @@ def _with_router(policy, source, weight, bias):
 
 
 # ------------------------------------------------------------------ the checks
+@exercise('07', solutions.upcycle_router,
+          'random FDPs (K = 1..4, learned and fixed temperature) and the arm checkpoint: '
+          'sampled chunks unchanged to 1e-5')
 def check_upcycle_router(fn, policy=None, seed=0):
     """fn(weight, bias, source, divisor) -> (weight, bias) of the upcycled router's last layer; the
     upcycled policy must sample the old policy's chunks (same noise) to 1e-5."""
@@ -143,6 +133,8 @@ def check_upcycle_router(fn, policy=None, seed=0):
     return passed(name, f"{len(cases)} policies: the upcycled policy samples the old policy's chunks to {TOL}")
 
 
+@exercise('08', solutions.predict_most_hurt,
+          '6 random weight tables (K = 2..5, 2..4 tasks)')
 def check_predict_most_hurt(fn, seed=0):
     """fn({task: (K,) mean weights}) -> [task per component], against the reference on random weights."""
     name = "predict_most_hurt"
@@ -150,7 +142,7 @@ def check_predict_most_hurt(fn, seed=0):
     for trial in range(6):
         k, n = int(rng.integers(2, 6)), int(rng.integers(2, 5))
         weights = {f"task{t}": rng.dirichlet(np.ones(k)) for t in range(n)}
-        want = reference_predict_most_hurt(weights)
+        want = solutions.predict_most_hurt(weights)
         try:
             got = fn({t: w.copy() for t, w in weights.items()})
         except Exception as exc:

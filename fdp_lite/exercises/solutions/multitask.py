@@ -1,0 +1,18 @@
+"""Notebook 06's reference answer."""
+import torch
+
+
+@torch.no_grad()
+def fdp_sample_ddim(policy, obs, num_steps, generator):
+    """Algorithm 2 with DDIM (eta = 0): the same numbers as policy.sample(obs, "ddim", num_steps, generator=...)."""
+    c = policy.config
+    obs = policy.check_obs(obs)
+    x = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)  # x_T, first
+    cond = policy.features(obs)                  # (B, To·Do) normalized observation features
+    w = policy.router(cond)                      # (B, K): once per chunk
+
+    def eps_fn(x_t, t):                          # Σ_i w_i ε_i
+        return torch.einsum("bk,kb...->b...", w, policy.component_eps(x_t, t, cond))
+
+    x = policy.schedule.sample(eps_fn, x, "ddim", num_steps)   # the library's reverse-diffusion loop
+    return policy.absolute(obs, policy.normalizer.unnormalize(x, "action"))

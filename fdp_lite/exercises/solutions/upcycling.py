@@ -1,0 +1,19 @@
+"""Notebooks 07 and 08's reference answers."""
+import math
+
+import numpy as np
+import torch
+
+
+def upcycle_router(weight, bias, source, divisor):
+    """The new last router layer (K+1 rows): the source's row copied, both logits lowered by log 2."""
+    b = bias.clone()
+    b[source] -= divisor * math.log(2)
+    return torch.cat([weight, weight[source:source + 1]]), torch.cat([b, b[source:source + 1]])
+
+
+def predict_most_hurt(weights):
+    """For each component i, the task with the largest mean router weight w_i."""
+    tasks = list(weights)
+    w = np.stack([np.asarray(weights[t], np.float64) for t in tasks])  # (tasks, K)
+    return [tasks[j] for j in w.argmax(0)]
