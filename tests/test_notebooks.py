@@ -1,30 +1,59 @@
-"""Every notebook runs top to bottom at the fast budget, through the course runner itself."""
+"""Every notebook runs top to bottom at the fast budget, through the course runner itself: as
+committed (every exercise a stub: 'not attempted', and the notebook goes on with the reference
+answers) and with the reference answers pasted into its exercise cells (`grade` passes, exit 0)."""
+import json
+
 import nbformat
 import pytest
 
 from fdp_lite.__main__ import main
-from fdp_lite.course import notebooks, run_notebook
+from fdp_lite.course import notebooks
+from fdp_lite.exercises._check import for_notebook
+from fdp_lite.grade import exercise_cells, fill_solutions, grade, notebook_number
 
 NOTEBOOK_LIMIT_S = 90
 
 
 @pytest.mark.parametrize("path", notebooks(), ids=lambda p: p.stem)
-def test_notebook_runs_at_fast_budget(path, tmp_path):
-    record = run_notebook(path, "fast", out_dir=tmp_path)
-    assert record["status"] == "ok", record["error"]
-    assert record["seconds"] < NOTEBOOK_LIMIT_S, f"{path.stem} took {record['seconds']} s"
-    assert record["headline"], f"{path.stem} recorded no headline number (fdp_lite.report.headline)"
+def test_notebook_runs_as_committed_with_its_exercises_not_attempted(path, tmp_path):
+    result = grade(path, "fast", out_dir=tmp_path)
+    assert result["status"] == "ok", result["error"]
+    assert result["seconds"] < NOTEBOOK_LIMIT_S, f"{path.stem} took {result['seconds']} s"
+    assert result["headline"], f"{path.stem} recorded no headline number (fdp_lite.report.headline)"
+    assert result["exercises"] and {r["status"] for r in result["exercises"]} == {"not attempted"}, result
+    assert not result["passed"]
     executed = nbformat.read(tmp_path / path.name, as_version=4)
-    assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")
+    text = "".join(o.get("text", "") for c in executed.cells if c.cell_type == "code" for o in c.outputs)
+    assert text.count("[not attempted yet] exercise") == len(result["exercises"])
 
 
-def test_notebooks_are_committed_clean():
+@pytest.mark.parametrize("path", notebooks(), ids=lambda p: p.stem)
+def test_notebook_with_the_reference_answers_passes_grade(path, tmp_path, capsys):
+    nb = fill_solutions(nbformat.read(path, as_version=4))
+    filled = tmp_path / path.name
+    nbformat.write(nb, filled)
+    code = main(["grade", str(filled), "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert [r["status"] for r in result["exercises"]] == ["passed"] * len(result["exercises"]), result
+    assert code == 0 and result["status"] == "ok"
+
+
+def test_notebooks_are_committed_clean_with_stubs():
     for path in notebooks():
         nb = nbformat.read(path, as_version=4)
         code = [c for c in nb.cells if c.cell_type == "code"]
         assert not any(c.outputs or c.execution_count for c in code), f"{path.name} has outputs"
         assert "parameters" in code[0].metadata.get("tags", []), (
             f"{path.name}: first code cell is not tagged parameters")
+        names = [n for _, names in exercise_cells(nb) for n in names]
+        assert names == [e.name for e in for_notebook(notebook_number(path))], f"{path.name}: {names}"
+        for cell, _ in exercise_cells(nb):
+            assert "raise NotImplementedError" in cell.source, f"{path.name}: an exercise cell ships an answer"
+
+
+def test_grade_exits_1_on_a_committed_notebook(capsys):
+    assert main(["grade", str(notebooks("00")[0])]) == 1
+    assert "not attempted" in capsys.readouterr().out
 
 
 def _write(directory, name, sources):

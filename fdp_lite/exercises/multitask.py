@@ -15,8 +15,11 @@ compares the result with
 1e-5, on small random FDP policies (softmax, raw and affine routers; normalizers that are not the
 identity) and, when given, on `policy` (e.g. the notebook's trained checkpoint).
 """
+import math
+
 import torch
 
+from ..evaluate import wilson_interval
 from ..policies import FactorizedDiffusionPolicy, PolicyConfig
 from ._check import ExerciseError, exercise, expect, passed
 from .solutions import multitask as solutions
@@ -141,3 +144,45 @@ def check_sample_ddim(fn, policy=None, num_steps=(10, 4), seed=0, batch=4):
                                     f"(expected <= {TOL})." + _hint(pol, obs, n, s, got))
     return passed(name, f"{len(cases)} policies x {len(num_steps)} step counts agree with "
                         f"policy.sample(sampler='ddim') to {TOL}")
+
+
+def _wilson_hint(fn_out, s, n, z):
+    """The likeliest mistake behind a wrong interval."""
+    low, high = fn_out
+    p = s / n
+    wald = z * math.sqrt(p * (1 - p) / n)
+    if math.isclose(low, max(0.0, p - wald), abs_tol=1e-9) and math.isclose(high, min(1.0, p + wald), abs_tol=1e-9):
+        return "that is the normal (Wald) interval p ± z√(p(1-p)/n); Wilson's is centred at (p + z²/2n)/(1 + z²/n)"
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    if math.isclose(low, max(0.0, centre - half), abs_tol=1e-9):
+        return "divide both the centre and the half-width by 1 + z²/n"
+    if not (0 <= low <= high <= 1):
+        return "an interval of a probability lies in [0, 1], low <= high"
+    return "centre = (p + z²/2n)/(1 + z²/n), half-width = z√(p(1-p)/n + z²/4n²)/(1 + z²/n)"
+
+
+@exercise("06", solutions.wilson_interval,
+          "every (successes, n) for n = 1..30 (0 and n successes included), random larger n, z = 1.96, 1, 2.576")
+def check_wilson_interval(fn):
+    """Compare fn(successes, n, z) -> (low, high) with fdp_lite.evaluate.wilson_interval, to 1e-9."""
+    name = "wilson_interval"
+    rng = torch.Generator().manual_seed(0)
+    cases = [(s, n, 1.96) for n in range(1, 31) for s in range(n + 1)]
+    cases += [(int(torch.randint(0, n + 1, (1,), generator=rng)), n, z)
+              for n in (50, 100, 200, 1000) for z in (1.96, 1.0, 2.576)]
+    for s, n, z in cases:
+        want = wilson_interval(s, n, z)
+        try:
+            out = fn(s, n, z)
+        except Exception as exc:
+            raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: {exc} "
+                                f"for {s} successes of {n}, z = {z}") from exc
+        expect(isinstance(out, (tuple, list)) and len(out) == 2, name,
+               f"for {s}/{n}: got {out!r}, expected a pair (low, high)")
+        got = tuple(float(v) for v in out)
+        if not all(math.isclose(g, w, abs_tol=1e-9) for g, w in zip(got, want)):
+            raise ExerciseError(f"exercise '{name}': for {s} successes of {n} (z = {z}) got "
+                                f"({got[0]:.6f}, {got[1]:.6f}), expected ({want[0]:.6f}, {want[1]:.6f}). "
+                                f"Hint: {_wilson_hint(got, s, n, z)}.")
+    return passed(name, f"{len(cases)} (successes, n, z) agree with evaluate.wilson_interval")

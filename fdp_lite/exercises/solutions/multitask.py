@@ -1,4 +1,6 @@
 """Notebook 06's reference answer."""
+import math
+
 import torch
 
 
@@ -16,3 +18,14 @@ def fdp_sample_ddim(policy, obs, num_steps, generator):
 
     x = policy.schedule.sample(eps_fn, x, "ddim", num_steps)   # the library's reverse-diffusion loop
     return policy.absolute(obs, policy.normalizer.unnormalize(x, "action"))
+
+
+def wilson_interval(successes, n, z=1.96):
+    """The Wilson score interval (low, high) of a success rate: `successes` out of `n` trials, z = 1.96 for 95%.
+
+    p = s/n; centre = (p + z²/2n) / (1 + z²/n); half = z √(p(1-p)/n + z²/4n²) / (1 + z²/n)."""
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)

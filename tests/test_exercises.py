@@ -1,0 +1,165 @@
+"""The exercise machinery: every registered exercise's reference answer passes its check, a stub is
+'not attempted' and the notebook goes on with the reference, a wrong answer is 'wrong' with its
+hint, and `grade` reports a learner's notebook with the right exit code."""
+import json
+import math
+
+import nbformat
+import numpy as np
+import pytest
+
+from fdp_lite.__main__ import main
+from fdp_lite.exercises import ExerciseError
+from fdp_lite.exercises import data as ex_data
+from fdp_lite.exercises import multitask as ex_multitask
+from fdp_lite.exercises._check import GRADE_FILE, REGISTRY, is_stub
+from fdp_lite.exercises.solutions import data as solutions_data
+from fdp_lite.exercises.solutions import multitask as solutions_multitask
+from fdp_lite.grade import fill_solutions, grade
+
+NOTEBOOKS = [f"{i:02d}" for i in range(9)]
+
+
+def test_the_course_has_enough_exercises_in_every_notebook():
+    per = {nb: [e.name for e in REGISTRY.values() if e.notebook == nb] for nb in NOTEBOOKS}
+    assert all(per[nb] for nb in NOTEBOOKS), per
+    assert sum(len(per[nb]) for nb in NOTEBOOKS[:7]) >= 16, per  # notebooks 00-06
+    assert all(e.what for e in REGISTRY.values())
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_every_reference_answer_passes_its_check(name):
+    check = REGISTRY[name]
+    assert check(check.solution, strict=True) is check.solution
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_a_stub_is_not_attempted_and_the_notebook_goes_on_with_the_reference(name, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(GRADE_FILE, str(tmp_path / "grade.jsonl"))
+    namespace = {}
+    exec(f"def {name}(*args, **kwargs):\n    raise NotImplementedError", namespace)  # no source: the call path
+    check = REGISTRY[name]
+    assert check(namespace[name]) is check.solution
+    assert f"[not attempted yet] exercise '{name}'" in capsys.readouterr().out
+    rec = json.loads((tmp_path / "grade.jsonl").read_text())
+    assert (rec["exercise"], rec["status"], rec["notebook"]) == (name, "not attempted", check.notebook)
+
+
+def test_is_stub_reads_the_source():
+    def stub(x):
+        """A docstring."""
+        raise NotImplementedError  # YOUR CODE HERE
+
+    def answer(x):
+        raise NotImplementedError if x else ValueError
+
+    assert is_stub(stub) and not is_stub(answer) and not is_stub(len)
+
+
+def test_a_wrong_answer_is_reported_with_its_hint_and_replaced(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv(GRADE_FILE, str(tmp_path / "g.jsonl"))
+    wald = lambda s, n, z=1.96: (max(0, s / n - z * math.sqrt(s / n * (1 - s / n) / n)),
+                                 min(1, s / n + z * math.sqrt(s / n * (1 - s / n) / n)))
+    assert ex_multitask.check_wilson_interval(wald) is solutions_multitask.wilson_interval
+    out = capsys.readouterr().out
+    assert "[wrong] exercise 'wilson_interval'" in out and "Wald" in out
+    assert json.loads((tmp_path / "g.jsonl").read_text())["status"] == "wrong"
+
+
+def _zero_one(x):
+    lo, hi = x.min(0), x.max(0)
+    r = np.where(hi > lo, hi - lo, 1.0)
+    return 1 / r, -lo / r
+
+
+def _no_constant_case(x):
+    lo, hi = x.min(0), x.max(0)
+    half = np.maximum((hi - lo) / 2, 1e-4)
+    return 1 / half, -(lo + half) / half
+
+
+def _standardise(x):
+    return 1 / (x.std(0) + 1e-8), -x.mean(0) / (x.std(0) + 1e-8)
+
+
+def _divide_by_zero(x):
+    lo, hi = x.min(0), x.max(0)
+    with np.errstate(all="ignore"):
+        return 2 / (hi - lo), -(hi + lo) / (hi - lo)
+
+
+@pytest.mark.parametrize("wrong, hint", [(_zero_one, r"\[0, 1\]"), (_no_constant_case, "constant one"),
+                                         (_standardise, "standardises"), (_divide_by_zero, "never changes")])
+def test_minmax_scale_offset_rejects_typical_mistakes(wrong, hint):
+    with pytest.raises(ExerciseError, match=hint):
+        ex_data.check_minmax_scale_offset.strict_check(wrong)
+
+
+def test_minmax_scale_offset_reference_on_a_small_case():
+    scale, offset = solutions_data.minmax_scale_offset(np.array([[0.0, 5.0], [2.0, 5.0]]))
+    np.testing.assert_allclose(np.array([[0.0, 5.0], [2.0, 5.0]]) * scale + offset, [[-1, 0], [1, 0]])
+
+
+def _no_denominator(s, n, z=1.96):
+    p = s / n
+    c, h = p + z * z / (2 * n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+@pytest.mark.parametrize("wrong, hint", [
+    (lambda s, n, z=1.96: (max(0, s / n - z * math.sqrt(s / n * (1 - s / n) / n)),
+                           min(1, s / n + z * math.sqrt(s / n * (1 - s / n) / n))), "Wald"),
+    (_no_denominator, r"1 \+ z²/n"),
+    (lambda s, n, z=1.96: (s / n, s / n), "centre"),
+    (lambda s, n, z=1.96: 1 / 0, "raised ZeroDivisionError"),
+])
+def test_wilson_interval_rejects_typical_mistakes(wrong, hint):
+    with pytest.raises(ExerciseError, match=hint):
+        ex_multitask.check_wilson_interval.strict_check(wrong)
+
+
+# -- grade on small notebooks numbered 00 (its one exercise: contact_time) ----------------------------
+def _notebook(path, sources, exercise_cell=None):
+    cells = [nbformat.v4.new_code_cell(s) for s in sources]
+    if exercise_cell is not None:
+        cells[exercise_cell].metadata["tags"] = ["exercise"]
+    nbformat.write(nbformat.v4.new_notebook(cells=cells), path)
+    return path
+
+
+def test_grade_reports_wrong_with_its_hint_and_a_deleted_check_as_not_run(tmp_path, capsys):
+    wrong = _notebook(tmp_path / "00_wrong.ipynb", [
+        "import numpy as np\nfrom fdp_lite.exercises import tools as ex",
+        "def contact_time(h0, radius, g):\n    return np.sqrt(2 * h0 / g)",
+        "contact_time = ex.check_contact_time(contact_time)\nprint(contact_time(1.0, 0.1, 9.81))"], 1)
+    assert main(["grade", str(wrong), "--json"]) == 1
+    result = json.loads(capsys.readouterr().out)
+    (row,) = result["exercises"]
+    assert row["status"] == "wrong" and "lowest point" in row["message"] and result["status"] == "ok"
+    deleted = _notebook(tmp_path / "00_deleted.ipynb", ["x = 1"])
+    assert grade(deleted)["exercises"][0]["status"] == "not run"
+
+
+def test_grade_rejects_a_file_that_is_not_a_course_notebook(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["grade", str(tmp_path / "missing.ipynb")])
+    _notebook(tmp_path / "notes.ipynb", ["x = 1"])
+    with pytest.raises(ValueError, match="expected a course notebook named NN_"):
+        grade(tmp_path / "notes.ipynb")
+
+
+def test_fill_solutions_pastes_the_reference_source():
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("def wilson_interval(s, n, z=1.96):\n"
+                                                                   "    raise NotImplementedError")])
+    nb.cells[0].metadata["tags"] = ["exercise"]
+    fill_solutions(nb)
+    assert "import math" in nb.cells[0].source and "denom = 1 + z * z / n" in nb.cells[0].source
+    nb.cells[0].source = "def not_an_exercise():\n    pass"
+    with pytest.raises(ValueError, match="expected names of registered exercises"):
+        fill_solutions(nb)
+
+
+def test_grade_list_names_every_exercise(capsys):
+    assert main(["grade", "--list", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert {r["exercise"] for r in rows} == set(REGISTRY)
