@@ -45,6 +45,17 @@ def test_a_stub_is_not_attempted_and_the_notebook_goes_on_with_the_reference(nam
     assert (rec["exercise"], rec["status"], rec["notebook"]) == (name, "not attempted", check.notebook)
 
 
+def test_an_answer_the_check_cannot_use_is_wrong_not_a_crash(capsys):
+    from fdp_lite.exercises import upcycling
+
+    class Odd:  # neither a list nor comparable: the check's own code trips over it
+        def __len__(self):
+            raise TypeError("no length")
+
+    upcycling.check_predict_most_hurt(lambda weights: Odd())
+    assert "[wrong] exercise 'predict_most_hurt'" in capsys.readouterr().out
+
+
 def test_is_stub_reads_the_source():
     def stub(x):
         """A docstring."""

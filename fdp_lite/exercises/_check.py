@@ -97,6 +97,11 @@ def exercise(notebook, solution, what):
                         status, message = "not attempted", "it raised NotImplementedError"
                     else:
                         status, message = "wrong", str(e).removeprefix(f"exercise '{name}': ")
+                except Exception as e:  # an answer so far off that the check itself could not use it
+                    if _not_implemented(e):
+                        status, message = "not attempted", "it raised NotImplementedError"
+                    else:
+                        status, message = "wrong", f"the check could not use your answer: {type(e).__name__}: {e}"
             record(name, status, message, notebook)
             if status == "passed":
                 print(f"[ok] exercise '{name}' passed" + (f": {message}" if message else ""))
