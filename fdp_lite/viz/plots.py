@@ -338,3 +338,34 @@ def panels(groups, dx=1.6, dy=1.6):
                    for i, xy in enumerate(rows) if xy is not None]
         out[label] = np.concatenate(shifted) if shifted else np.zeros((0, 2))
     return out
+
+
+def points2d_frames(name, frames, steps=None, label="samples", reference=None, radii=None):
+    """An animated scatter plot: cloud `frames[i]` ((N, 2), e.g. a sample cloud after i reverse
+    diffusion steps) is logged at `steps[i]` on the "step" timeline (default 0, 1, 2, ...), so that
+    scrubbing or playing the timeline animates it. `reference` (optional, (M, 2), e.g. the data)
+    is drawn static, in grey, behind every frame.
+
+        plots.points2d_frames("reverse", [x_T, ..., x_0], reference=data).show()
+    """
+    if not hasattr(frames, "__len__") or len(frames) == 0:   # a list of clouds, or an (F, N, 2) array
+        raise ValueError(f"frames: got {'an empty sequence' if hasattr(frames, '__len__') else type(frames).__name__}, "
+                         "expected a non-empty list of (N, 2) clouds, one per step")
+    arrays = [_as_array(xy, f"frames[{i}]", ndim=2, cols=2) for i, xy in enumerate(frames)]
+    steps = np.arange(len(arrays)) if steps is None else np.asarray(steps)
+    if steps.ndim != 1 or len(steps) != len(arrays):
+        raise ValueError(f"steps: got {steps.size} steps, expected one per frame ({len(arrays)})")
+    if not np.issubdtype(steps.dtype, np.integer) or (np.diff(steps) <= 0).any():
+        raise ValueError(f"steps: got {steps.tolist()[:6]}..., expected strictly increasing integers")
+    fig = Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
+    ref = None if reference is None else _as_array(reference, "reference", ndim=2, cols=2)
+    if radii is None:  # about 1/200 of the final (or reference) cloud's size
+        last = ref if ref is not None and len(ref) else arrays[-1]
+        span = np.ptp(last, axis=0).max() if len(last) else 1.0
+        radii = 0.005 * (span if span > 0 else 1.0)
+    if ref is not None:  # y negated, as in points2d
+        fig.log("reference", rr.Points2D(ref * [1.0, -1.0], radii=radii, colors=[PALETTE[7]]), static=True)
+    entity = _slug(label)
+    for s, xy in zip(steps, arrays):
+        fig.log(entity, rr.Points2D(xy * [1.0, -1.0], radii=radii, colors=[PALETTE[0]]), step=int(s))
+    return fig
