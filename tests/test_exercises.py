@@ -174,3 +174,31 @@ def test_grade_list_names_every_exercise(capsys):
     assert main(["grade", "--list", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert {r["exercise"] for r in rows} == set(REGISTRY)
+
+
+# -- more typical mistakes for the exercises whose own test files name only two -----------------------
+def test_window_episode_names_a_start_padding_mistake():
+    from fdp_lite import data
+    from fdp_lite.exercises import data as ex
+
+    def no_start_padding(obs, action, To, H, Ta):  # starts at 0: the first To-1 windows are missing
+        o, a = data.window_episode(obs, action, To, H, Ta)
+        return o[To - 1:], a[To - 1:]
+
+    def shifted(obs, action, To, H, Ta):  # the right count, but every window one step late
+        o, a = data.window_episode(np.concatenate([obs[1:], obs[-1:]]), np.concatenate([action[1:], action[-1:]]),
+                                   To, H, Ta)
+        return o, a
+
+    with pytest.raises(ExerciseError, match="one per start"):
+        ex.check_window_episode.strict_check(no_start_padding)
+    with pytest.raises(ExerciseError, match="windows differ"):
+        ex.check_window_episode.strict_check(shifted)
+
+
+def test_predict_most_hurt_names_the_transposed_question():
+    from fdp_lite.exercises import upcycling as ex
+
+    most_used = lambda w: [f"component {int(np.argmax(v))}" for v in w.values()]  # each task's favourite
+    with pytest.raises(ExerciseError, match="other way round|expected a list of"):
+        ex.check_predict_most_hurt.strict_check(most_used)
