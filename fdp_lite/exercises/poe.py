@@ -3,12 +3,17 @@
     check_product_of_gaussians(fn)  fn(mu1, cov1, mu2, cov2, w1, w2) -> (mean, cov) of the normalized
                                     N(mu1, cov1)^w1 · N(mu2, cov2)^w2
     check_composed_eps(fn)          fn(eps_fns, weights) -> eps_fn(x, t) = Σ_i w_i ε_i(x, t)
+    check_ula_step(fn)              fn(x, eps_fn, t, schedule, eta, z) -> x + η ∇log q_t(x) + √(2η) z
 
-The references are `fdp_lite.toy2d.product_of_gaussians` and `fdp_lite.toy2d.composed_eps`.
+The references are `fdp_lite.toy2d.product_of_gaussians`, `fdp_lite.toy2d.composed_eps` and
+`fdp_lite.toy2d.ula_step` (given the same noise z).
 """
+import math
+
 import torch
 
 from .. import toy2d
+from ..diffusion import NoiseSchedule
 from ._check import ExerciseError, exercise, expect, passed
 from .solutions import poe as solutions
 
@@ -94,3 +99,94 @@ def check_composed_eps(fn, seed=0):
                                     f"at t = {t} "
                                     f"differs from Σ w_i ε_i(x, t).{hint}")
     return passed(name, f"{len(cases)} compositions (1 to 3 models, weights summing to more, less and exactly 1) match")
+
+
+# ------------------------------------------------------------------ exercise 3: one ULA step
+def _ula_cases(seed):
+    """(schedule, eps_fn, t, η, x, noise seed): t = 0, a middle step and the last one, η from 1e-4 to 0.5,
+    an exact Gaussian ε and a nonlinear one that depends on t, 1 to 64 points."""
+    g = torch.Generator().manual_seed(seed)
+    cosine, linear = NoiseSchedule(100, "squaredcos_cap_v2"), NoiseSchedule(50, "linear")
+    m = torch.randn(2, 2, generator=g)
+
+    def bent(x, t):  # any ε(x, t) will do: a nonlinear one that depends on t
+        return torch.tanh(x @ m) + 0.02 * t
+
+    gauss = toy2d.Gaussian((0.2, -0.1), std=(0.3, 0.1))
+    cases = []
+    for schedule, eps_fn, t, eta, n in [(cosine, gauss.eps_fn(cosine), 0, 1e-4, 16), (cosine, bent, 0, 1e-3, 5),
+                                        (cosine, gauss.eps_fn(cosine), 50, 1e-2, 64), (cosine, bent, 99, 0.5, 8),
+                                        (cosine, gauss.eps_fn(cosine), 99, 0.1, 1), (linear, bent, 25, 0.05, 7),
+                                        (linear, gauss.eps_fn(linear), 49, 0.3, 32), (linear, bent, 0, 2e-4, 3)]:
+        x = torch.randn(n, 2, generator=g) * 0.5
+        cases.append((schedule, eps_fn, t, eta, x, int(torch.randint(0, 2**31 - 1, (1,), generator=g))))
+    return cases
+
+
+def _ula_hint(got, x, eps, z, eta, sigma, want):
+    """Name the likely mistake: `got` against the usual wrong versions of x + η s + √(2η) z, s = −ε/σ."""
+    s = -eps / sigma
+    tol = 1e-5 * max(1.0, float(want.abs().max()))
+    wrong = [
+        (x - eta * s + math.sqrt(2 * eta) * z, "the score is ∇log q_t = −ε/√(1−ᾱ_t), with a minus sign: you moved "
+                                               "along +ε/√(1−ᾱ_t), away from the data."),
+        (x + eta * s + math.sqrt(eta) * z, "the noise term is √(2η) z, not √η z (too little noise: the samples "
+                                           "end up too narrow)."),
+        (x + eta * s + eta * z, "the noise term is √(2η) z, not η z: its variance is 2η."),
+        (x + 0.5 * eta * s + math.sqrt(eta) * z, "that is the (η/2, √η) convention; this course's step is "
+                                                 "x + η ∇log q_t + √(2η) z."),
+        (x - eta * eps + math.sqrt(2 * eta) * z, "you forgot the 1/√(1−ᾱ_t) factor: the score is −ε/√(1−ᾱ_t), "
+                                                 "not −ε."),
+        (x - eta * eps / sigma**2 + math.sqrt(2 * eta) * z, "divide ε by √(1−ᾱ_t) (the noise std at level t), "
+                                                            "not by 1−ᾱ_t."),
+        (x + eta * s, "add the noise term √(2η) z: without it this is gradient ascent on log q_t, not Langevin."),
+        (x + math.sqrt(2 * eta) * z, "the drift η ∇log q_t(x) is missing: only noise was added."),
+    ]
+    for alt, hint in wrong:
+        if (got - alt).abs().max() <= tol:
+            return " Hint: " + hint
+    return ""
+
+
+@exercise('02', solutions.ula_step,
+          "8 cases: t = 0, middle and last steps of two schedules, η from 1e-4 to 0.5, against toy2d.ula_step "
+          "with the same z")
+def check_ula_step(fn, seed=0):
+    """fn(x (N, 2), eps_fn, t, schedule, eta, z (N, 2)) -> x + η ∇log q_t(x) + √(2η) z, ∇log q_t = −ε/√(1−ᾱ_t).
+
+    Compared with the library's `toy2d.ula_step`, whose noise is drawn from a generator seeded so
+    that it equals the z the learner's function is given."""
+    name = "ula_step"
+    cases = _ula_cases(seed)
+    worst = 0.0
+    for k, (schedule, eps_fn, t, eta, x, zseed) in enumerate(cases):
+        z = torch.randn(x.shape, generator=torch.Generator().manual_seed(zseed))
+        want = toy2d.ula_step(x, eps_fn, t, schedule, eta, generator=torch.Generator().manual_seed(zseed))
+        where = f"case {k} (t = {t} of {schedule.num_train_steps}, η = {eta:g}, {x.shape[0]} points)"
+        x_in, z_in = x.clone(), z.clone()
+        try:
+            got = fn(x_in, eps_fn, t, schedule, eta, z_in)
+            again = fn(x.clone(), eps_fn, t, schedule, eta, z.clone())
+        except Exception as exc:
+            raise ExerciseError(f"exercise '{name}': {where}: your function raised "
+                                f"{type(exc).__name__}: {exc}") from exc
+        expect(torch.is_tensor(got) and got.shape == x.shape, name,
+               f"{where}: expected a tensor of shape {tuple(x.shape)} (the moved points), "
+               f"got {getattr(got, 'shape', type(got).__name__)}")
+        expect(torch.equal(x_in, x) and torch.equal(z_in, z), name,
+               f"{where}: your function changed its input x or z in place; return a new tensor instead.")
+        got, again = got.detach().to(torch.float32), again.detach().to(torch.float32)
+        expect(torch.isfinite(got).all(), name, f"{where}: your function returned NaN or inf values.")
+        expect(torch.equal(got, again), name,
+               f"{where}: two calls with the same x and z gave different points. Hint: use the noise z you are "
+               f"given (do not draw your own), so that the step is the library's, draw for draw.")
+        err = float((got - want).abs().max())
+        if err > 1e-5 * max(1.0, float(want.abs().max())):
+            with torch.no_grad():
+                eps = eps_fn(x, t)
+            sigma = (1 - schedule.alphas_cumprod[t]).sqrt()
+            raise ExerciseError(f"exercise '{name}': {where}: differs from toy2d.ula_step by up to {err:.3g}."
+                                + _ula_hint(got, x, eps, z, eta, sigma, want))
+        worst = max(worst, err)
+    return passed(name, f"{len(cases)} cases (t = 0 to the last step, η from 1e-4 to 0.5) match toy2d.ula_step "
+                        f"given the same z (max error {worst:.1e})")

@@ -1,4 +1,6 @@
 """Notebook 02's reference answers."""
+import math
+
 import torch
 
 
@@ -13,3 +15,9 @@ def product_of_gaussians(mu1, cov1, mu2, cov2, w1=1.0, w2=1.0):
 def composed_eps(eps_fns, weights):
     """The function ε(x, t) = Σ_i w_i ε_i(x, t), for any number of models."""
     return lambda x, t: sum(w * f(x, t) for w, f in zip(weights, eps_fns))
+
+
+def ula_step(x, eps_fn, t, schedule, eta, z):
+    """One ULA step targeting q_t: x + η ∇log q_t(x) + √(2η) z, with ∇log q_t(x) = −ε(x, t) / √(1 − ᾱ_t)."""
+    score = -eps_fn(x, t) / (1 - schedule.alphas_cumprod[t]).sqrt()
+    return x + eta * score + math.sqrt(2 * eta) * z
