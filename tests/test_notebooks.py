@@ -51,6 +51,17 @@ def test_notebooks_are_committed_clean_with_stubs():
             assert "raise NotImplementedError" in cell.source, f"{path.name}: an exercise cell ships an answer"
 
 
+def test_every_notebook_has_the_same_notation_box():
+    boxes = {}
+    for path in notebooks():
+        cells = [c.source for c in nbformat.read(path, as_version=4).cells
+                 if c.cell_type == "markdown" and c.source.startswith("> **Notation")]
+        assert len(cells) == 1, f"{path.name}: {len(cells)} notation boxes"
+        boxes[path.name] = cells[0]
+    assert len(set(boxes.values())) == 1, "the notation boxes differ"
+    assert "**K** is the number of FDP components" in next(iter(boxes.values()))
+
+
 def test_grade_exits_1_on_a_committed_notebook(capsys):
     assert main(["grade", str(notebooks("00")[0])]) == 1
     assert "not attempted" in capsys.readouterr().out
