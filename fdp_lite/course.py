@@ -1,4 +1,5 @@
-"""Run the course: execute every notebook in order into build/notebooks/, then print a summary.
+"""Run the course: execute every notebook in order into build/notebooks/, export each to a
+self-contained HTML page in build/html/ (meshcat scenes inline), then print a summary.
 
 Each notebook runs in a fresh kernel with FDP_BUDGET (its step counts) and FDP_NOTEBOOK (its
 name, under which it records a headline number) set. A failing notebook is reported with the
@@ -35,21 +36,24 @@ def notebooks(only=None, directory=NOTEBOOKS):
     return found
 
 
-def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plots=False):
-    """Execute one notebook; returns a dict with name, seconds, status, headline, error."""
+def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plots=False, env=None):
+    """Execute one notebook; returns a dict with name, seconds, status, headline, error.
+
+    The kernel gets this process's environment plus the course's variables and `env`; this
+    process's own environment is left alone, so notebooks can run side by side in threads."""
     path = Path(path)
     name = path.stem
     out_dir = Path(out_dir) if out_dir else build_dir("notebooks")
-    headline_file = build_dir("headlines") / f"{name}.json"
+    root = (env or {}).get("FDP_BUILD_DIR")  # the kernel's build folder, when `env` moves it
+    headline_file = (Path(root) / "headlines" if root else build_dir("headlines")) / f"{name}.json"
     headline_file.unlink(missing_ok=True)
     nb = nbformat.read(path, as_version=4)
     code_cells = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
     # FDP_INLINE_PLOTS=0: a saved notebook would hold an empty ~23 MB rerun viewer per plot; the
     # plots are saved as build/plots/*.rrd instead (open them with `rerun FILE.rrd`)
-    env = {"FDP_BUDGET": budget, "FDP_NOTEBOOK": name, "FDP_INLINE_PLOTS": "1" if inline_plots else "0",
-           "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)  # the kernel inherits this process's environment
+    kernel_env = {**os.environ, "FDP_BUDGET": budget, "FDP_NOTEBOOK": name,
+                  "FDP_INLINE_PLOTS": "1" if inline_plots else "0", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+                  **(env or {})}
     client = NotebookClient(nb, timeout=CELL_TIMEOUT[budget], kernel_name="python3",
                             resources={"metadata": {"path": str(path.parent)}})
     if progress is not None:
@@ -59,22 +63,58 @@ def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plot
     record = {"notebook": name, "seconds": 0.0, "status": "ok", "headline": "", "error": ""}
     start = time.perf_counter()
     try:
-        client.execute()
+        client.execute(env=kernel_env)
     except (CellExecutionError, CellTimeoutError) as e:
         record["status"] = "FAILED"
         record["error"] = _describe_failure(nb, e)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     record["seconds"] = round(time.perf_counter() - start, 1)
     nbformat.write(nb, out_dir / path.name)
     if headline_file.exists():
         h = json.loads(headline_file.read_text())
         record["headline"] = f"{h['label']} = {h['text']}"
     return record
+
+
+JUPYTER_SETTINGS = {"fdp_course.json": ("etc", "jupyter", "jupyter_server_config.d"),
+                    "overrides.json": ("share", "jupyter", "lab", "settings")}
+
+
+def install_jupyter_settings(prefix=None):
+    """Copy the course's Jupyter settings (fdp_lite/jupyter/: no news feed, no update check) into
+    the virtual environment's etc/ and share/ (`prefix`, default sys.prefix); returns the paths
+    written. Outside a virtual environment it writes nothing."""
+    import shutil
+    import sys
+
+    if prefix is None:
+        if sys.prefix == sys.base_prefix:
+            return []
+        prefix = sys.prefix
+    written = []
+    for name, parts in JUPYTER_SETTINGS.items():
+        target = Path(prefix).joinpath(*parts) / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(Path(__file__).parent / "jupyter" / name, target)
+        written.append(target)
+    return written
+
+
+def export_html(notebook_path, out_dir=None):
+    """Write an executed notebook as one self-contained HTML page (images and meshcat scenes inline,
+    no MathJax or other page fetched from the network); returns its path."""
+    from nbconvert import HTMLExporter  # lazy: only the course command exports
+
+    notebook_path = Path(notebook_path)
+    exporter = HTMLExporter(template_name="lab", embed_images=True)
+    # offline: nothing from a CDN (the equations stay as LaTeX source; the pages hold no widgets)
+    for url in ("mathjax_url", "require_js_url", "widget_renderer_url", "jquery_url", "mermaid_js_url",
+                "mermaid_layout_elk_js_url", "jupyter_widgets_base_url"):
+        setattr(exporter, url, "data:text/javascript,")
+    body, _ = exporter.from_notebook_node(nbformat.read(notebook_path, as_version=4))
+    out = Path(out_dir) if out_dir else build_dir("html")
+    page = out / f"{notebook_path.stem}.html"
+    page.write_text(body, encoding="utf-8")
+    return page
 
 
 def _describe_failure(nb, exc):
@@ -90,12 +130,15 @@ def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOO
     """Execute the notebooks in order; print and save the summary table; return the records."""
     check(budget)
     paths = notebooks(only, directory)
+    for path in install_jupyter_settings():
+        print(f"Jupyter setting for offline use: {path}")
     records = []
     overall = tqdm(paths, desc=f"course ({budget})", unit="notebook", position=0)
     cells = tqdm(total=0, unit="cell", position=1, leave=False)
     for path in overall:
         overall.set_postfix_str(path.stem)
         rec = run_notebook(path, budget, progress=cells, inline_plots=inline_plots)
+        rec["html"] = str(export_html(build_dir("notebooks") / path.name))
         records.append(rec)
         if rec["status"] != "ok":
             tqdm.write(f"{path.stem} failed at {rec['error']}")
@@ -103,6 +146,7 @@ def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOO
     print()
     table([{k: r[k] for k in ("notebook", "seconds", "status", "headline")} for r in records],
           title=f"fdp-course, budget '{budget}' — executed notebooks in {build_dir('notebooks')}")
+    print(f"\nexecuted notebooks as self-contained HTML pages (open in a browser, no server): {build_dir('html')}")
     for r in records:
         if r["error"]:
             print(f"\n{r['notebook']}: {r['error']}")

@@ -1,10 +1,10 @@
 """The autograder: `python -m fdp_lite grade notebooks/NN_*.ipynb [--json]`.
 
-It executes a learner's notebook in a fresh kernel (as the course runner does) with
-FDP_GRADE_FILE set, so that every exercise check the notebook runs records its result there, and
-reports each of the notebook's exercises: passed, wrong (with the check's hint), not attempted
-yet, or not run (its check cell was deleted, or the notebook stopped before it). The exit code is
-0 only when the notebook ran and every exercise passed.
+It executes a learner's notebook in a fresh kernel (as the course runner does, its outputs in a
+temporary build folder) with FDP_GRADE_FILE set, so that every exercise check the notebook runs
+records its result there, and reports each of the notebook's exercises: passed, wrong (with
+the check's hint), not attempted yet, or not run (its check cell was deleted, or the notebook
+stopped before it). The exit code is 0 only when the notebook ran and every exercise passed.
 
 Exercise cells are the code cells tagged `exercise`: each holds the stub(s) the learner fills in.
 `fill_solutions` pastes the course's reference answers into them (the tests grade every notebook
@@ -13,7 +13,6 @@ that way once).
 import ast
 import inspect
 import json
-import os
 import re
 import tempfile
 from pathlib import Path
@@ -75,15 +74,10 @@ def grade(path, budget="fast", out_dir=None):
     expected = for_notebook(notebook_number(path))
     with tempfile.TemporaryDirectory() as tmp:
         results = Path(tmp) / "results.jsonl"
-        old = os.environ.get(GRADE_FILE)
-        os.environ[GRADE_FILE] = str(results)
-        try:
-            run = run_notebook(path, budget, out_dir=Path(out_dir or tmp))
-        finally:
-            if old is None:
-                os.environ.pop(GRADE_FILE, None)
-            else:
-                os.environ[GRADE_FILE] = old
+        # the graded run writes its outputs (plots, pages, checkpoints) into the temporary folder:
+        # grading leaves the learner's build/ alone, and two grades can run side by side
+        run = run_notebook(path, budget, out_dir=Path(out_dir or tmp),
+                           env={GRADE_FILE: str(results), "FDP_BUILD_DIR": str(Path(tmp) / "build")})
         got = {}
         if results.exists():
             for line in results.read_text().splitlines():

@@ -8,8 +8,14 @@ A Figure remembers what was logged into it, so it can be saved or shown any numb
 (rerun's notebook viewer drains the stream it shows; a Figure replays its log into a fresh one).
 Open a saved .rrd with the rerun viewer: `rerun build/plots/loss.rrd`.
 
-Environment: FDP_INLINE_PLOTS=0 makes show() only save and print the path, never embed the
-viewer (each embedded viewer adds tens of MB to a saved notebook; see `show`).
+In a notebook the viewer's code comes from rerun-notebook with no network, as
+RERUN_NOTEBOOK_ASSET says (set it before fdp_lite.viz is imported):
+- `serve-local` (the default here): the kernel serves the viewer's JS and wasm on localhost; a
+  saved notebook holds only a small reference per plot, and a plot shows while its kernel runs.
+- `inline`: every viewer embeds the whole viewer (~23 MB) in the notebook; it still shows after
+  the kernel stops, at that cost in file size.
+FDP_INLINE_PLOTS=0 makes show() only save and print the path, never draw the viewer (the course
+runner's default: a viewer in an executed notebook has no kernel to serve it).
 """
 import os
 import re
@@ -19,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("RERUN_NOTEBOOK_ASSET", "inline")  # before rerun is imported: offline viewer
+# before rerun is imported: the viewer from the kernel on localhost (rerun's default is app.rerun.io)
+os.environ.setdefault("RERUN_NOTEBOOK_ASSET", "serve-local")
+VIEWER_ASSET = os.environ["RERUN_NOTEBOOK_ASSET"]
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 

@@ -33,7 +33,7 @@ with warnings.catch_warnings():  # meshcat 0.3.2 imports zmq's deprecated ioloop
     from meshcat.animation import Animation
 
 from ..paths import build_dir
-from .plots import in_jupyter, inline_enabled
+from .plots import in_jupyter
 
 # The process's meshcat viewer and its server subprocess (see `viewer`): one per process, reused.
 _VIS = None
@@ -209,9 +209,10 @@ def export_html(vis, name):
 
 
 def show(vis, height=400):
-    """In a notebook, an inline static snapshot of the scene (an IPython HTML object, ~0.9 MB);
-    elsewhere, or with FDP_INLINE_PLOTS=0, print the server URL and return None."""
-    if in_jupyter() and inline_enabled():
+    """In a notebook, an inline static snapshot of the scene (an IPython HTML object, ~0.9 MB: an
+    iframe whose srcdoc holds the page, so it shows wherever the notebook is opened and in the saved
+    or exported notebook); elsewhere print the server URL and return None."""
+    if in_jupyter():
         return vis.render_static(height=height)
     print(f"meshcat scene: {vis.url()}")
     return None
@@ -220,9 +221,9 @@ def show(vis, height=400):
 def show_file(path, height=420):
     """In a notebook, an offline meshcat page (a file written by export_html / replay_html) inline,
     as an iframe whose `srcdoc` holds the whole page, so it shows wherever the notebook is opened
-    and in the saved notebook; elsewhere, or with FDP_INLINE_PLOTS=0, print the file's path."""
+    and in the saved or exported notebook; elsewhere print the file's path."""
     path = Path(path)
-    if in_jupyter() and inline_enabled():
+    if in_jupyter():
         from IPython.display import HTML  # lazy: only inside a notebook
 
         page = html.escape(path.read_text(encoding="utf-8"), quote=True)
