@@ -4,15 +4,12 @@ component's plans and rollouts; `commands`: `python -m fdp_lite render`). Only t
 notebooks import this package.
 
 The rerun notebook widget fetches its viewer from the web unless RERUN_NOTEBOOK_ASSET is set
-before rerun is imported, so it is set here (to "inline": the viewer travels inside the notebook
-and works offline). Set it yourself before importing fdp_lite to choose otherwise.
+before rerun is imported; `plots` sets it (default "serve-local": the kernel serves the viewer on
+localhost, see `plots`). Set it yourself before importing fdp_lite to choose otherwise.
 """
 import importlib
-import os
 
-os.environ.setdefault("RERUN_NOTEBOOK_ASSET", "inline")
-
-from . import plots  # noqa: E402,F401  (rerun is imported only after the variable is set)
+from . import plots  # noqa: F401  (it sets RERUN_NOTEBOOK_ASSET before importing rerun)
 
 __all__ = ["plots", "scene3d"]
 

@@ -152,6 +152,7 @@ class Figure:
             print(f"rerun recording: {path}  (open with: rerun {path})")
             return path
         try:
+            _no_update_check()
             stream = self._new_stream()
             self._replay(stream)
             stream.notebook_show(width=width, height=height, blueprint=self.blueprint)
@@ -163,6 +164,22 @@ class Figure:
 
     def __repr__(self):
         return f"Figure({self.name!r}, {len(self._ops)} log calls, saved={str(self.path) if self.path else None})"
+
+
+# rerun's web viewer asks api.github.com for its latest release when it starts, unless its stored
+# app options (the page's localStorage, key "app") say not to: set them before the first viewer
+_NO_UPDATE_CHECK_JS = """try { const k = 'app', v = localStorage.getItem(k);
+  if (v === null) localStorage.setItem(k, '(app_options:(check_for_updates_on_startup:false))');
+  else if (v.includes('check_for_updates_on_startup:true'))
+    localStorage.setItem(k, v.split('check_for_updates_on_startup:true').join('check_for_updates_on_startup:false'));
+} catch (e) {}"""
+
+
+def _no_update_check():
+    """Before a viewer in this notebook page starts: no request to the network for updates."""
+    from IPython.display import Javascript, display  # lazy: only inside a notebook
+
+    display(Javascript(_NO_UPDATE_CHECK_JS))
 
 
 def scalars(name, series, steps=None):

@@ -227,7 +227,8 @@ def show_file(path, height=420):
         from IPython.display import HTML  # lazy: only inside a notebook
 
         page = html.escape(path.read_text(encoding="utf-8"), quote=True)
-        return HTML(f'<iframe srcdoc="{page}" style="width: 100%; height: {int(height)}px; border: 0"></iframe>')
+        return HTML(f'<div><iframe srcdoc="{page}" style="width: 100%; height: {int(height)}px; border: 0">'
+                    '</iframe></div>')
     print(f"meshcat page: {path}")
     return None
 
