@@ -4,7 +4,6 @@ import base64
 import copy
 import os
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -12,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from browser_helpers import chromium_binary
 
 TASK, SEED = "cube-red", 0
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
@@ -202,14 +202,6 @@ def test_replayed_poses_match_the_simulation(build_in_tmp):
 
 
 # ------------------------------------------------------------------ headless Chromium
-
-
-def chromium_binary():
-    for name in ("chromium", "chromium-browser"):
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
 
 
 def screenshot(browser, html, png):
