@@ -49,8 +49,8 @@ def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plot
     headline_file.unlink(missing_ok=True)
     nb = nbformat.read(path, as_version=4)
     code_cells = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
-    # FDP_INLINE_PLOTS=0: a saved notebook would hold an empty ~23 MB rerun viewer per plot; the
-    # plots are saved as build/plots/*.rrd instead (open them with `rerun FILE.rrd`)
+    # FDP_INLINE_PLOTS=0: a rerun viewer in an executed notebook has no kernel left to serve it;
+    # the plots are saved as build/plots/*.rrd instead (open them with `rerun FILE.rrd`)
     kernel_env = {**os.environ, "FDP_BUDGET": budget, "FDP_NOTEBOOK": name,
                   "FDP_INLINE_PLOTS": "1" if inline_plots else "0", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
                   **(env or {})}

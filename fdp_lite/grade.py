@@ -43,8 +43,8 @@ def exercise_cells(nb):
 
 def _imports(module):
     """The top-level import lines of a module's source (what a pasted answer needs)."""
-    tree = ast.parse(inspect.getsource(module))
-    return [ast.get_source_segment(inspect.getsource(module), n) for n in tree.body
+    source = inspect.getsource(module)
+    return [ast.get_source_segment(source, n) for n in ast.parse(source).body
             if isinstance(n, (ast.Import, ast.ImportFrom))]
 
 

@@ -152,7 +152,7 @@ class Figure:
             print(f"rerun recording: {path}  (open with: rerun {path})")
             return path
         try:
-            _no_update_check()
+            _no_update_check_once()
             stream = self._new_stream()
             self._replay(stream)
             stream.notebook_show(width=width, height=height, blueprint=self.blueprint)
@@ -175,11 +175,18 @@ _NO_UPDATE_CHECK_JS = """try { const k = 'app', v = localStorage.getItem(k);
 } catch (e) {}"""
 
 
-def _no_update_check():
-    """Before a viewer in this notebook page starts: no request to the network for updates."""
+_UPDATE_CHECK_OFF = False  # set once per kernel: the setting stays in the page's localStorage
+
+
+def _no_update_check_once():
+    """Before the first viewer of this kernel starts: no request to the network for updates."""
+    global _UPDATE_CHECK_OFF
+    if _UPDATE_CHECK_OFF:
+        return
     from IPython.display import Javascript, display  # lazy: only inside a notebook
 
     display(Javascript(_NO_UPDATE_CHECK_JS))
+    _UPDATE_CHECK_OFF = True
 
 
 def scalars(name, series, steps=None):
@@ -224,17 +231,28 @@ def points2d(name, clouds, radii=None):
     """Scatter plot: `clouds` maps label -> (N, 2) array; each cloud gets its own colour."""
     if not isinstance(clouds, dict) or not clouds:
         raise ValueError(f"clouds: got {type(clouds).__name__}, expected a non-empty dict label -> (N, 2) array")
-    fig = Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
+    fig = _scatter_figure(name)
     arrays = {label: _as_array(xy, f"clouds[{label!r}]", ndim=2, cols=2) for label, xy in clouds.items()}
-    if radii is None:  # about 1/200 of the plot's size
-        nonempty = any(len(a) for a in arrays.values())
-        span = np.ptp(np.concatenate(list(arrays.values())), axis=0).max() if nonempty else 1.0
-        radii = 0.005 * (span if span > 0 else 1.0)
+    radii = _default_radii(list(arrays.values())) if radii is None else radii
     for i, (label, xy) in enumerate(arrays.items()):
-        # drawn with y negated: rerun's 2D view points y down, like an image; a plot points it up
-        fig.log(_slug(label), rr.Points2D(xy * [1.0, -1.0], radii=radii, colors=[PALETTE[i % len(PALETTE)]]),
-                static=True)
+        fig.log(_slug(label), _points(xy, radii, PALETTE[i % len(PALETTE)]), static=True)
     return fig
+
+
+def _scatter_figure(name):
+    return Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
+
+
+def _default_radii(arrays):
+    """Point radius about 1/200 of the span of the given (N, 2) arrays."""
+    nonempty = any(len(a) for a in arrays)
+    span = np.ptp(np.concatenate(arrays), axis=0).max() if nonempty else 1.0
+    return 0.005 * (span if span > 0 else 1.0)
+
+
+def _points(xy, radii, colour):
+    # drawn with y negated: rerun's 2D view points y down, like an image; a plot points it up
+    return rr.Points2D(xy * [1.0, -1.0], radii=radii, colors=[colour])
 
 
 def heatmap(name, grid, extent=None):
@@ -382,15 +400,13 @@ def points2d_frames(name, frames, steps=None, label="samples", reference=None, r
         raise ValueError(f"steps: got {steps.size} steps, expected one per frame ({len(arrays)})")
     if not np.issubdtype(steps.dtype, np.integer) or (np.diff(steps) <= 0).any():
         raise ValueError(f"steps: got {steps.tolist()[:6]}..., expected strictly increasing integers")
-    fig = Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
+    fig = _scatter_figure(name)
     ref = None if reference is None else _as_array(reference, "reference", ndim=2, cols=2)
-    if radii is None:  # about 1/200 of the final (or reference) cloud's size
-        last = ref if ref is not None and len(ref) else arrays[-1]
-        span = np.ptp(last, axis=0).max() if len(last) else 1.0
-        radii = 0.005 * (span if span > 0 else 1.0)
-    if ref is not None:  # y negated, as in points2d
-        fig.log("reference", rr.Points2D(ref * [1.0, -1.0], radii=radii, colors=[PALETTE[7]]), static=True)
+    if radii is None:  # sized by the final (or reference) cloud
+        radii = _default_radii([ref if ref is not None and len(ref) else arrays[-1]])
+    if ref is not None:
+        fig.log("reference", _points(ref, radii, PALETTE[7]), static=True)
     entity = _slug(label)
     for s, xy in zip(steps, arrays):
-        fig.log(entity, rr.Points2D(xy * [1.0, -1.0], radii=radii, colors=[PALETTE[0]]), step=int(s))
+        fig.log(entity, _points(xy, radii, PALETTE[0]), step=int(s))
     return fig
