@@ -15,7 +15,8 @@ from .report import table
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adapt.STRATEGIES (checked by a test)
-EXPERIMENTS = ("arm-multitask", "arm-recipe", "arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos")
+EXPERIMENTS = ("arm-multitask", "arm-recipe", "arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos",
+               "arm-train-modes")
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}
 
 
@@ -70,7 +71,10 @@ def build_parser():
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--repeats", type=at_least(1), default=30)
     p.add_argument("--width", type=at_least(8), default=None, help="component width (default 256)")
-    p.add_argument("--no-arm", action="store_true", help="skip the arm-task evaluation entry (about 20 s)")
+    p.add_argument("--no-arm", action="store_true", help="skip the arm-task evaluation entry (about 40 s)")
+    p.add_argument("--train-modes", action="store_true",
+                   help="also time the compiled training mode (compiles each policy first: about a minute)")
+    add_threads(p)
     p = sub.add_parser("tasks", help="list the arm tasks with their split and sizes")
     p.add_argument("--json", action="store_true")
     p = sub.add_parser("collect", help="record scripted-expert demonstrations of one task")
@@ -172,15 +176,21 @@ def grade_command(args):
 
 
 def bench_command(args):
+    import torch
+
     from . import bench
 
-    result = bench.run(repeats=args.repeats, width=args.width, arm=not args.no_arm)
+    torch.set_num_threads(args.threads)
+    result = bench.run(repeats=args.repeats, width=args.width, arm=not args.no_arm, train_modes=args.train_modes)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        for section in ("inference_ms_per_chunk", "denoiser_call_us_batch_1", "train_step_ms_batch_256", "ratios",
-                        "targets"):
+        for section in ("inference_ms_per_chunk", "denoiser_call_us_batch_1", "train_step_ms_batch_256", "ratios"):
             print(f"{section}: {json.dumps(result[section])}")
+        for section in ("inference_ms_per_chunk", "train_step_ms_batch_256", "ratios"):
+            print(f"arm recipe {section}: {json.dumps(result['arm_recipe'][section])}")
+        for name, met in result["targets"].items():
+            print(f"[{'met' if met else 'NOT met'}] {name}")
     return 0
 
 
@@ -348,6 +358,15 @@ def reproduce_command(args):
             r = result["rows"][name]
             print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
                   f"train {r['train_seconds']} s")
+        return 0
+    if args.experiment == "arm-train-modes":
+        from .train_modes_study import reproduce_arm_train_modes
+
+        result = reproduce_arm_train_modes(args.budget, out, args.jobs, command=command)
+        for name, r in result["rows"].items():
+            print(f"{name:20s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
+                  f"train {r['train_seconds']} s")
+        print("comparison:", json.dumps(result["comparison"]))
         return 0
     if args.experiment == "arm-adapt-tuning":
         result = reproduce_arm_adapt_tuning(args.budget, out, args.pretrained, args.jobs, command=command)

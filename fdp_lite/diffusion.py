@@ -40,6 +40,7 @@ class NoiseSchedule:
         self.clip_range = clip_range
         self.alphas = 1.0 - self.betas
         self.alphas_cumprod = torch.cumprod(self.alphas, dim=0)
+        self._ab_list = self.alphas_cumprod.tolist()  # ᾱ_t as Python floats, for the reverse steps
 
     # -- helpers -------------------------------------------------------------------------
     def alpha_bar(self, t):
@@ -65,15 +66,24 @@ class NoiseSchedule:
             return self.alphas_cumprod.to(x.device)[t].view(-1, *([1] * (x.dim() - 1)))
         return self.alpha_bar(int(t)).to(x.device)
 
+    def _roots(self, t, x):
+        """(√ᾱ_t, √(1-ᾱ_t)): Python floats for an integer step (no tensor work per denoising step),
+        tensors shaped to broadcast against x for a (B,) tensor of steps."""
+        if torch.is_tensor(t) and t.dim() > 0:
+            ab = self._ab(t, x)
+            return ab.sqrt(), (1 - ab).sqrt()
+        ab = self._ab_float(t)
+        return math.sqrt(ab), math.sqrt(1 - ab)
+
     def eps_from_x0(self, x_t, x0, t):
         """The ε that x_t and a predicted clean sample x0 imply at step t (int or (B,) steps)."""
-        ab = self._ab(t, x_t)
-        return (x_t - ab.sqrt() * x0) / (1 - ab).sqrt()
+        a, s = self._roots(t, x_t)
+        return (x_t - a * x0) / s
 
     def x0_from_eps(self, x_t, eps, t):
         """The clean sample (unclipped) that x_t and ε imply at step t (int or (B,) steps)."""
-        ab = self._ab(t, x_t)
-        return (x_t - (1 - ab).sqrt() * eps) / ab.sqrt()
+        a, s = self._roots(t, x_t)
+        return (x_t - s * eps) / a
 
     def predict_x0(self, x_t, eps, t):
         """The clean sample implied by ε at step t, clipped when `clip_sample`."""
@@ -84,27 +94,31 @@ class NoiseSchedule:
     def ddpm_step(self, eps, t, x_t, prev_t=None, noise=None):
         """One ancestral step x_t → x_prev (posterior mean + fixed_small variance)."""
         prev_t = t - 1 if prev_t is None else prev_t
-        ab_t, ab_prev = self.alpha_bar(t), self.alpha_bar(prev_t)
+        ab_t, ab_prev = self._ab_float(t), self._ab_float(prev_t)
         alpha_t = ab_t / ab_prev
         beta_t = 1 - alpha_t
         x0 = self.predict_x0(x_t, eps, t)
-        mean = (ab_prev.sqrt() * beta_t / (1 - ab_t)) * x0 + (alpha_t.sqrt() * (1 - ab_prev) / (1 - ab_t)) * x_t
+        mean = (math.sqrt(ab_prev) * beta_t / (1 - ab_t)) * x0 + (math.sqrt(alpha_t) * (1 - ab_prev) / (1 - ab_t)) * x_t
         if t > 0:
-            var = ((1 - ab_prev) / (1 - ab_t) * beta_t).clamp(min=1e-20)
+            var = max((1 - ab_prev) / (1 - ab_t) * beta_t, 1e-20)
             noise = torch.randn_like(x_t) if noise is None else noise
-            mean = mean + var.sqrt() * noise
+            mean = mean + math.sqrt(var) * noise
         return mean
 
     def ddim_step(self, eps, t, x_t, prev_t, eta=0.0, noise=None):
         """One DDIM step x_t → x_prev_t; eta=0 is deterministic, eta=1 matches DDPM's variance."""
-        ab_t, ab_prev = self.alpha_bar(t), self.alpha_bar(prev_t)
+        ab_t, ab_prev = self._ab_float(t), self._ab_float(prev_t)
         x0 = self.predict_x0(x_t, eps, t)
-        std = eta * ((1 - ab_prev) / (1 - ab_t) * (1 - ab_t / ab_prev)).sqrt()
-        x_prev = ab_prev.sqrt() * x0 + (1 - ab_prev - std**2).sqrt() * eps
+        std = eta * math.sqrt((1 - ab_prev) / (1 - ab_t) * (1 - ab_t / ab_prev))
+        x_prev = math.sqrt(ab_prev) * x0 + math.sqrt(max(1 - ab_prev - std**2, 0.0)) * eps
         if eta > 0:
             noise = torch.randn_like(x_t) if noise is None else noise
             x_prev = x_prev + std * noise
         return x_prev
+
+    def _ab_float(self, t):
+        """ᾱ_t of an integer step as a Python float (1 before the first step, t < 0)."""
+        return self._ab_list[int(t)] if int(t) >= 0 else 1.0
 
     def sample(self, eps_fn, x_T, sampler="ddpm", num_steps=None, eta=0.0, generator=None, callback=None,
                corrector=None):

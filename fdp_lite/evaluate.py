@@ -6,10 +6,19 @@
 `evaluate` runs the N episodes' environments in lockstep: episode i is `make_env(task)` reset
 with seed + i, and every control chunk makes ONE policy call for all live episodes (the stacked
 observation histories, (B, To, Do)), whose Ta actions each live environment then executes.
-Episodes that end (success or time limit) drop out of the batch. The environments are built
-once per process and task (`env_pool`) and reused by later evaluations. The policy's history of To
+Episodes that end (success or time limit) drop out of the batch. The policy's history of To
 observations starts with the first observation repeated, as in training (Diffusion Policy's
 padding). The experts go through the same loop, one action per step.
+
+Where the environments step: for a fdp_lite Policy without images and with no videos asked for,
+in `workers` worker processes (`fdp_lite.vecenv`; default one per core, at most one per episode),
+each executing its share of the live episodes' chunks, while the policy runs in this process once
+per chunk for all live episodes. The same observation batches reach the policy in the same order
+as in one process, so the results (successes, lengths, the noise drawn) are identical to
+`workers=1`. With workers=1, and always for the experts, image policies, other agent objects and
+video recording, every environment steps here, one after another. The environments (in this
+process: `env_pool`; in workers: `vecenv.vector_env`) are built once per process and reused by
+later evaluations.
 
 `evaluate_sequential` plays the same episodes one at a time (a policy call per chunk per
 episode); with a deterministic agent both give identical results. Policy sampling noise comes
@@ -17,6 +26,7 @@ from a torch generator seeded with `seed`, so a run is reproducible, but the bat
 sequential runs draw different noise for a stochastic policy.
 """
 import math
+import multiprocessing as mp
 import time
 from collections import deque
 from pathlib import Path
@@ -27,6 +37,7 @@ from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
 from .envs import check_task, make_env, make_expert
+from .vecenv import check_workers, vector_env
 
 
 def wilson_interval(successes, n, z=1.96):
@@ -130,20 +141,35 @@ def make_agent(agent, task, seed, options=None):
 
 
 # -- the evaluators ---------------------------------------------------------------------------------
-def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True, options=None):
+def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True, options=None,
+             workers=None):
     """Success of `agent` on `episodes` episodes of `task` (env seeds seed .. seed+episodes-1),
     all environments stepped in lockstep with one agent call per chunk for all live episodes.
     `options` go to every `predict_action` call of a policy: sampler, num_steps, and for FDP
     component, mask or weights (e.g. {"sampler": "ddpm", "num_steps": 100}).
 
+    `workers`: how many processes step the environments of a fdp_lite Policy without images when
+    no videos are asked for (None: one per core, `os.cpu_count()`, at most `episodes`; inside a
+    multiprocessing worker, e.g. one of the studies' parallel jobs, None means 1). The policy runs in
+    this process either way, and the results are identical for any `workers`. workers=1, experts,
+    image policies, other agent objects and video recording step every environment in this process.
+
     Returns a dict: task, episodes, successes, success_rate, ci95 (low, high), episode_lengths,
     success (per episode), seeds, seconds, policy_calls, agent_seconds (the part of the seconds
-    spent in the agent), videos (mp4 files of the first `video_episodes` episodes).
+    spent in the agent), videos (mp4 files of the first `video_episodes` episodes), workers (the
+    processes that stepped the environments; 1: this one).
     """
     task, episodes, seed = _check_args(task, episodes, seed)
+    workers = _workers(workers, episodes)
     start = time.perf_counter()
+    agent_ = make_agent(agent, task, seed, options)
+    recording = bool(video_dir) and video_episodes != 0
+    if workers > 1 and type(agent_) is PolicyAgent and not agent_.image_shape and not recording:
+        vec = vector_env(task, episodes, _action_space(agent), workers)
+        return _run(agent_, task, list(range(episodes)), seed, None, lockstep=True, start=start, video_dir=None,
+                    video_episodes=0, progress=progress, vec=vec)
     envs = env_pool(task, episodes, _action_space(agent))
-    return _run(make_agent(agent, task, seed, options), task, list(range(episodes)), seed, lambda i: envs[i],
+    return _run(agent_, task, list(range(episodes)), seed, lambda i: envs[i],
                 lockstep=True, start=start, video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
 
@@ -175,6 +201,15 @@ def _action_space(agent):
     return getattr(getattr(agent, "config", None), "action_space", "joint")
 
 
+def _workers(workers, episodes):
+    """The number of processes to step `episodes` environments in (see `evaluate`)."""
+    me = mp.current_process()
+    if workers is None and mp.parent_process() is not None:
+        workers = 1  # already one of several worker processes: more would only oversubscribe the cores
+    workers = check_workers(workers, episodes)
+    return 1 if me.daemon else workers  # a daemonic process may not start processes
+
+
 def _check_args(task, episodes, seed):
     check_task(task)
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
@@ -184,20 +219,28 @@ def _check_args(task, episodes, seed):
     return task, int(episodes), int(seed)
 
 
-def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episodes, progress):
-    agent.check(env_of(ids[0]), task)
+def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episodes, progress, vec=None):
+    """Play the episodes `ids` (lockstep: all at once; else one after another) with environments
+    env_of(i) stepped here, or, with `vec` (a vecenv.VecEnv, lockstep, no videos), in its workers."""
+    agent.check(vec if vec is not None else env_of(ids[0]), task)
     recorders = {i: _Video(video_dir, task, seed + i) for i in ids[:video_episodes]} if video_dir else {}
     lengths, success = {}, {}
     policy_calls, plan_seconds = 0, 0.0
     bar = tqdm(total=len(ids), desc=f"eval {task}", disable=not progress, mininterval=1.0)
     groups = [ids] if lockstep else [[i] for i in ids]
     for group in groups:
-        envs = {i: env_of(i) for i in group}
-        for i in group:
-            obs = envs[i].reset(seed=seed + i)
-            agent.reset(i, envs[i], obs, seed + i)
-            if i in recorders:
-                recorders[i].add(envs[i])
+        if vec is not None:
+            envs = {}  # the environments are in the workers (a PolicyAgent needs none of them)
+            first = vec.reset({i: seed + i for i in group})
+            for i in group:
+                agent.reset(i, None, first[i], seed + i)
+        else:
+            envs = {i: env_of(i) for i in group}
+            for i in group:
+                obs = envs[i].reset(seed=seed + i)
+                agent.reset(i, envs[i], obs, seed + i)
+                if i in recorders:
+                    recorders[i].add(envs[i])
         live = list(group)
         while live:
             t0 = time.perf_counter()
@@ -205,17 +248,25 @@ def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episo
             plan_seconds += time.perf_counter() - t0
             policy_calls += 1
             still = []
+            if vec is not None:
+                stepped = vec.step_chunks({i: actions[row] for row, i in enumerate(live)})
             for row, i in enumerate(live):
-                env = envs[i]
-                for a in actions[row]:
-                    obs, ok, done, _ = env.step(a)
-                    agent.observe(i, obs)
-                    if i in recorders:
-                        recorders[i].add(env)
-                    if done:
-                        break
+                if vec is not None:
+                    observations, ok, done, t = stepped[i]
+                    for obs in observations:
+                        agent.observe(i, obs)
+                else:
+                    env = envs[i]
+                    for a in actions[row]:
+                        obs, ok, done, _ = env.step(a)
+                        agent.observe(i, obs)
+                        if i in recorders:
+                            recorders[i].add(env)
+                        if done:
+                            break
+                    t = env.t
                 if done:
-                    success[i], lengths[i] = bool(ok), int(env.t)
+                    success[i], lengths[i] = bool(ok), int(t)
                     bar.update(1)
                 else:
                     still.append(i)
@@ -228,7 +279,7 @@ def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episo
             "episode_lengths": [lengths[i] for i in ids], "success": [success[i] for i in ids],
             "seeds": [seed + i for i in ids], "seconds": round(time.perf_counter() - start, 3),
             "policy_calls": policy_calls, "agent_seconds": round(plan_seconds, 3),
-            "videos": [str(v) for v in videos if v]}
+            "videos": [str(v) for v in videos if v], "workers": vec.workers if vec is not None else 1}
 
 
 class _Video:

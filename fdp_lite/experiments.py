@@ -29,7 +29,7 @@ from .evaluate import evaluate, wilson_interval
 from .normalizer import fit_normalizer
 from .paths import REPO, build_dir, repo_relative, write_json_atomic
 from .policies import POLICIES, PolicyConfig, make_policy, match_params
-from .train import fit
+from .train import fit, resolve_mode
 
 # Why the course settings (ARM_BUDGET["course"] in fdp_lite.budget): chosen on validation seeds
 # (env seeds 50000..) and held-out demonstrations by `reproduce arm-recipe`
@@ -161,12 +161,14 @@ def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, pr
     a training log `<out>.log.json`. Returns the log. `budget` names an ARM_BUDGET row.
 
     `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps` /
-    `batch` (and `width`, FDP's component width, and `components`, FDP's K) -- the studies' rows."""
+    `batch` (and `width`, FDP's component width, `components`, FDP's K, and `train_mode`, how the
+    steps are computed: fdp_lite.train.TRAIN_MODES, default "auto") -- the studies' rows."""
     b = {**row(ARM_BUDGET, budget)}
     recipe = dict(recipe or {})
     for k in BUDGET_KEYS:
         b[k] = recipe.pop(k, b[k])
     width, components = recipe.pop("width", None), recipe.pop("components", None)
+    mode = recipe.pop("train_mode", "auto")
     if kind not in POLICIES:
         raise ValueError(f"policy: got {kind!r}, expected one of {sorted(POLICIES)}")
     names, held_out = _tasks(tasks)
@@ -189,13 +191,16 @@ def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, pr
            "steps": b["steps"], "batch": b["batch"], "lr": LR, "val_mse": []}
     return _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, f"train {kind}",
                          full_recipe["balance"], extra_keys=("tasks", "budget", "seed", "train_seconds", "steps",
-                                                             "batch", "recipe", "demos_per_task"))
+                                                             "batch", "recipe", "demos_per_task", "train_mode"),
+                         mode=mode)
 
 
-def _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, desc, balance, extra_keys, params=None):
+def _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, desc, balance, extra_keys, params=None,
+                  mode="auto"):
     """Train `policy` on the windows `data` (`b`: steps, batch, val_points; `params`: what trains,
-    default all), measuring validation MSE on `val_demos` along the way; write the EMA checkpoint
-    (with `extra_keys` of the log as its extra) and the log `<out>.log.json`. Returns the log."""
+    default all; `mode`: fdp_lite.train.TRAIN_MODES), measuring validation MSE on `val_demos` along
+    the way; write the EMA checkpoint (with `extra_keys` of the log as its extra) and the log
+    `<out>.log.json`. Returns the log."""
     val_batch = None
     if val_demos is not None:
         val = SequenceDataset(val_demos, data.n_obs_steps, data.horizon, data.n_action_steps, data.action_space)
@@ -209,8 +214,9 @@ def _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, desc, ba
 
     result = fit(policy, data.batch_fn(b["batch"], balance_tasks=balance), b["steps"], lr=log["lr"], params=params,
                  seed=seed, progress=progress, desc=desc, callback=validate,
-                 callback_every=max(1, b["steps"] // b["val_points"]))
+                 callback_every=max(1, b["steps"] // b["val_points"]), mode=mode)
     log["train_seconds"] = round(result.seconds, 1)
+    log["train_mode"] = result.mode
     log["loss"] = [round(x, 5) for x in result.losses]
     save_checkpoint(out, result.ema, extra={k: log[k] for k in extra_keys})
     log["checkpoint"] = str(out)
@@ -266,7 +272,7 @@ def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=
     return _fit_and_save(policy.train(), data, val_demos, b, log, out, seed, progress, f"adapt {strategy}", True,
                          extra_keys=("tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed",
                                      "train_seconds", "steps", "batch", "lr", "recipe", "demos_per_task",
-                                     "trainable_params", "copied_component"), params=params)
+                                     "trainable_params", "copied_component", "train_mode"), params=params)
 
 
 def _check_pretrained(policy, path):
@@ -328,7 +334,8 @@ def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
     except ValueError:
         return False
     b = {**ARM_BUDGET[budget], **{k: v for k, v in recipe.items() if k in BUDGET_KEYS}}
-    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items() if k not in BUDGET_KEYS + ("width", "components")}}
+    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items()
+                                    if k not in BUDGET_KEYS + ("width", "components", "train_mode")}}
     e = policy.extra
     stored = {**RECIPE_BEFORE_KEYS, **e.get("recipe", {})}  # checkpoints from before a knob existed had its default
     return (e.get("seed") == seed and e.get("steps") == b["steps"] and e.get("demos_per_task") == b["demos"]
@@ -336,7 +343,9 @@ def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
             and stored == want_recipe and e.get("tasks") == list(tasks) and e.get("budget") == budget
             and (recipe.get("width") is None or kind != "fdp" or policy.config.width == recipe["width"])
             and (recipe.get("components") is None or kind != "fdp"
-                 or policy.config.num_components == recipe["components"]))
+                 or policy.config.num_components == recipe["components"])
+            and (recipe.get("train_mode") is None
+                 or e.get("train_mode", "fp32") == resolve_mode(recipe["train_mode"], b["steps"])))
 
 
 def _collect_job(args):

@@ -16,9 +16,9 @@ PACKAGE = Path(__file__).resolve().parent.parent / "fdp_lite"
 LAYERS = {
     "core": {"__init__", "budget", "paths", "report", "diffusion", "normalizer", "nets"},
     "policies": {"policies", "checkpoint"},
-    "worlds and data": {"envs", "toy2d", "tasks2d", "data"},
+    "worlds and data": {"envs", "vecenv", "toy2d", "tasks2d", "data"},
     "loops": {"train", "evaluate", "experiments", "policy2d", "adapt", "adapt_study", "component_study", "analysis",
-              "bench", "exercises"},
+              "bench", "exercises", "train_modes_study"},
     "pictures": {"viz"},
     "face": {"cli", "course", "grade", "__main__"},
 }

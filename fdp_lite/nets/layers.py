@@ -31,8 +31,8 @@ class BatchedLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(members, 1, out_dim).uniform_(-bound, bound))
 
     def forward(self, x):
-        if x.dim() == 2:  # shared input: one broadcast matmul for all members
-            return torch.matmul(x, self.weight) + self.bias
+        if x.dim() == 2:  # shared input: a view repeated for every member (torch.matmul's broadcast is slower)
+            x = x.expand(self.members, *x.shape)
         return torch.baddbmm(self.bias, x, self.weight)
 
 

@@ -17,6 +17,8 @@ in [0, 1], beside the joints: `compute_loss({"obs", "action", "image"})`, `sampl
 `predict_action(obs, image=...)`, `features(obs, image)`; the features are then
 [normalized joints (To·Do), image features (To·image_features)].
 """
+from contextlib import ExitStack
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -191,9 +193,19 @@ class Policy(nn.Module):
         sampler = sampler or c.sampler
         num_steps = num_steps or (c.num_inference_steps if sampler == "ddim" else c.num_train_steps)
         x_T = torch.randn((obs.shape[0], c.horizon, c.action_dim), generator=generator, device=obs.device)
-        eps_fn = self.eps_fn(self.features(obs, image), **options)
-        x0 = self.schedule.sample(eps_fn, x_T, sampler, num_steps, eta, generator)
+        cond = self.features(obs, image)
+        with self.chunk(cond, self.schedule.timesteps(num_steps)):
+            x0 = self.schedule.sample(self.eps_fn(cond, **options), x_T, sampler, num_steps, eta, generator)
         return self.absolute(obs, self.normalizer.unnormalize(x0, "action"))
+
+    def chunk(self, cond, steps):
+        """A context in which the denoisers compute once what every step of one chunk shares (for the
+        FiLM MLPs: FiLM's part from the features `cond` and the step embeddings of `steps`)."""
+        stack = ExitStack()
+        for net in self.modules():
+            if isinstance(net, FiLMResMLP):
+                stack.enter_context(net.chunk(cond, steps))
+        return stack
 
     def predict_action(self, obs_history, image=None, **options):
         """The executed slice chunk[To−1 : To−1+Ta] of a sampled chunk: (B, Ta, Da).

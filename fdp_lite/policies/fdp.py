@@ -105,7 +105,7 @@ class FactorizedDiffusionPolicy(Policy):
         w = self._weights(cond, mask, component, weights)
         if w is None:
             return lambda x, t: self.component_eps(x, t, cond)[component]
-        return lambda x, t: torch.einsum("bk,kb...->b...", w, self.component_eps(x, t, cond))
+        return lambda x, t: compose(w, self.component_eps(x, t, cond))
 
     def output_fn(self, cond, mask=None, component=None, weights=None):
         """The composed prediction in the config's space: Σ_i w_i ε_i, or the x0 that this ε
@@ -116,10 +116,15 @@ class FactorizedDiffusionPolicy(Policy):
             return lambda x, t: self.component_outputs(x, t, cond)[component]
 
         def composed(x, t):
-            y = torch.einsum("bk,kb...->b...", w, self.component_outputs(x, t, cond))
+            y = compose(w, self.component_outputs(x, t, cond))
             # softmax weights sum to 1: skip the (1 − Σ w) term, which would only add rounding error
             if self.config.prediction == "sample" and not (weights is None and self.router.mode == "softmax"):
                 rest = (1 - w.sum(-1)).view(-1, *([1] * (x.dim() - 1)))
                 y = y + rest * x / self.schedule._ab(t, x).sqrt()
             return y
         return composed
+
+
+def compose(weights, outputs):
+    """Σ_i w_i out_i per sample: weights (B, K), outputs (K, B, ...) → (B, ...)."""
+    return (weights.T.reshape(*weights.T.shape, *[1] * (outputs.dim() - 2)) * outputs).sum(0)
