@@ -70,6 +70,21 @@ def _side_by_side(fns, repeats):
     return {k: statistics.median(v) for k, v in times.items()}
 
 
+def _chunk_latency(fdp, loop, policies, repeats):
+    """How far the loop of K's chunks are from the batched FDP's (max abs), and the ms per chunk of
+    each of `policies` ({name: policy}) at batch 1 and 40, side by side."""
+    c = fdp.config
+    obs = torch.randn(40, c.n_obs_steps, c.obs_dim)
+    a = fdp.sample(obs, generator=torch.Generator().manual_seed(1))
+    b = loop.sample(obs, generator=torch.Generator().manual_seed(1))
+    infer = {}
+    for batch in (1, 40):
+        o = obs[:batch]
+        fns = {k: (lambda p=p: p.predict_action(o)) for k, p in policies.items()}
+        infer[batch] = {k: v * 1e3 for k, v in _side_by_side(fns, repeats).items()}
+    return (a - b).abs().max().item(), infer
+
+
 def _train_step(policy, params, batch):
     opt = torch.optim.AdamW(params, lr=1e-4)
 
@@ -143,15 +158,7 @@ def arm_recipe(repeats=30, train_repeats=8, seed=0, train_modes=False):
                       "sampler": f"{c.sampler}-{c.num_inference_steps}", "prediction": c.prediction,
                       "horizon": c.horizon, "obs": f"{c.n_obs_steps} x {c.obs_dim}", "action_dim": c.action_dim},
            "params": {"fdp": fdp.num_params(), "dp_matched": dp.num_params()}}
-    obs = torch.randn(40, c.n_obs_steps, c.obs_dim)
-    a = fdp.sample(obs, generator=torch.Generator().manual_seed(1))
-    b = loop.sample(obs, generator=torch.Generator().manual_seed(1))
-    out["batched_vs_loop_max_abs_diff"] = (a - b).abs().max().item()
-    infer = {}
-    for batch in (1, 40):
-        o = obs[:batch]
-        infer[batch] = {k: v * 1e3 for k, v in _side_by_side({k: (lambda p=p: p.predict_action(o))
-                                                              for k, p in pol.items()}, repeats).items()}
+    out["batched_vs_loop_max_abs_diff"], infer = _chunk_latency(fdp, loop, pol, repeats)
     out["inference_ms_per_chunk"] = {f"batch_{b}": {k: round(v, 3) for k, v in r.items()} for b, r in infer.items()}
     out["fdp_chunk_profile_batch_1"] = chunk_profile(fdp)
     # a matrix product of the chunk's shape repeated alone (its weights stay in cache) vs in the chain
@@ -199,6 +206,7 @@ def arm_eval(episodes=40, task="cube-red", seed=0, width=None, progress=False):
     """40 episodes of an arm task, batched in one process, batched with the environments in worker
     processes (one per core), and one at a time; the same untrained policy in all three."""
     from . import evaluate as ev  # lazy: the arm tasks (dm_control), only for this entry
+    from .vecenv import vector_env
 
     torch.manual_seed(seed)
     cfg = PolicyConfig(**{**BENCH_CONFIG, **({"width": width} if width else {})})
@@ -207,7 +215,7 @@ def arm_eval(episodes=40, task="cube-red", seed=0, width=None, progress=False):
     ev.env_pool(task, episodes)  # the environments, built once (later evaluations reuse them)
     runs = {"env_build_seconds_once": round(time.perf_counter() - start, 2)}
     start = time.perf_counter()
-    ev.evaluate(policy, task, 1, seed=seed, progress=False, workers=None)  # start the worker pool once
+    vector_env(task, episodes)  # the worker processes and their environments, started once (reused after)
     runs["worker_pool_start_seconds_once"] = round(time.perf_counter() - start, 2)
     for name, fn, kw in (("batched", ev.evaluate, {"workers": 1}), ("parallel", ev.evaluate, {"workers": None}),
                          ("sequential", ev.evaluate_sequential, {})):
@@ -236,23 +244,13 @@ def run(repeats=30, train_repeats=8, seed=0, width=None, arm=True, train_modes=F
            "config": {**BENCH_CONFIG, "width": cfg.width},
            "params": {"fdp": fdp.num_params(), "dp_one_component": dp.num_params()}}
 
-    # the two FDP implementations agree
-    obs = torch.randn(40, cfg.n_obs_steps, cfg.obs_dim)
-    a = fdp.sample(obs, generator=torch.Generator().manual_seed(1))
-    b = loop.sample(obs, generator=torch.Generator().manual_seed(1))
-    out["batched_vs_loop_max_abs_diff"] = (a - b).abs().max().item()
-
-    infer = {}
-    for batch in (1, 40):
-        o = obs[:batch]
-        fns = {"fdp_batched": lambda: fdp.predict_action(o), "fdp_loop": lambda: loop.predict_action(o)}
-        if batch == 1:
-            fns["dp_one_component"] = lambda: dp.predict_action(o)
-        infer[batch] = {k: v * 1e3 for k, v in _side_by_side(fns, repeats).items()}
+    # the two FDP implementations agree; then the latency of a chunk
+    out["batched_vs_loop_max_abs_diff"], infer = _chunk_latency(
+        fdp, loop, {"fdp_batched": fdp, "fdp_loop": loop, "dp_one_component": dp}, repeats)
     out["inference_ms_per_chunk"] = {f"batch_{b}": {k: round(v, 3) for k, v in r.items()} for b, r in infer.items()}
 
     # one ε evaluation (no sampler around it): where the time of a denoising step goes
-    x, cond = torch.randn(1, cfg.horizon, cfg.action_dim), fdp.features(obs[:1])
+    x, cond = torch.randn(1, cfg.horizon, cfg.action_dim), fdp.features(torch.randn(1, cfg.n_obs_steps, cfg.obs_dim))
     with torch.no_grad():
         calls = _side_by_side({"fdp_batched": lambda: fdp.component_outputs(x, 50, cond),
                                "fdp_loop": lambda: loop.component_outputs(x, 50, cond),

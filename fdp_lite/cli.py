@@ -47,6 +47,15 @@ def task_list(text):
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")  # fdp_lite.train.TRAIN_MODES (tested equal)
+
+
+def add_train_mode(p):
+    p.add_argument("--train-mode", choices=TRAIN_MODES, default="auto",
+                   help="how each step is computed (fdp_lite.train); auto: compiled bf16 on a CPU with native "
+                        "bf16 for long runs, else bf16 or fused float32")
+
+
 def add_threads(p):
     p.add_argument("--threads", type=at_least(1), default=1,
                    help="torch CPU threads (small networks: 1 is fastest and steady)")
@@ -108,6 +117,7 @@ def build_parser():
     p.add_argument("--out", default=None, help="checkpoint path (default build/checkpoints/arm_<policy>_s<seed>.pt)")
     p.add_argument("--demos", default=None,
                    help="folder of <task>.npz demonstrations (default: collect into build/demos)")
+    add_train_mode(p)
     add_threads(p)
     p = sub.add_parser("adapt", help="adapt a pretrained multitask arm policy to new tasks")
     p.add_argument("--checkpoint", required=True, help="a pretrained multitask checkpoint (python -m fdp_lite train)")
@@ -119,6 +129,7 @@ def build_parser():
     p.add_argument("--seed", type=at_least(0), default=0)
     p.add_argument("--out", default=None,
                    help="checkpoint path (default build/checkpoints/adapt_<policy>_<strategy>_s<seed>.pt)")
+    add_train_mode(p)
     add_threads(p)
     p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
     p.add_argument("experiment", choices=EXPERIMENTS)
@@ -317,9 +328,11 @@ def train_command(args):
     from .experiments import train_arm  # dm_control
 
     torch.set_num_threads(args.threads)
-    log = train_arm(args.tasks, args.policy, args.budget, args.seed, args.out, args.demos)
+    log = train_arm(args.tasks, args.policy, args.budget, args.seed, args.out, args.demos,
+                    recipe={"train_mode": args.train_mode})
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
-    print(json.dumps({k: log[k] for k in ("policy", "tasks", "params", "steps", "train_seconds", "checkpoint")}
+    print(json.dumps({k: log[k] for k in ("policy", "tasks", "params", "steps", "train_seconds", "train_mode",
+                                          "checkpoint")}
                      | {"final_loss": float(np.mean(log["loss"][-50:])), "final_val_mse": last}, indent=1))
     return 0
 
@@ -332,10 +345,11 @@ def adapt_command(args):
     from .experiments import adapt_arm  # dm_control
 
     torch.set_num_threads(args.threads)
-    log = adapt_arm(args.checkpoint, args.strategy, args.tasks, args.demos, args.budget, args.seed, args.out)
+    log = adapt_arm(args.checkpoint, args.strategy, args.tasks, args.demos, args.budget, args.seed, args.out,
+                    mode=args.train_mode)
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
     keys = ("policy", "strategy", "tasks", "pretrain_tasks", "params", "trainable_params", "steps", "train_seconds",
-            "checkpoint")
+            "train_mode", "checkpoint")
     print(json.dumps({k: log[k] for k in keys} | {"final_loss": float(np.mean(log["loss"][-50:])),
                                                   "final_val_mse": last}, indent=1))
     return 0

@@ -226,7 +226,7 @@ def _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, desc, ba
 
 
 def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=0, out=None, progress=True,
-              settings=None):
+              settings=None, mode="auto"):
     """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
     split) with `strategy` (fdp_lite.adapt.STRATEGIES), on `demos` demonstrations per task; sizes
     and learning rate from ADAPT_BUDGET[budget] (`settings` overrides steps, batch, lr: the
@@ -272,7 +272,8 @@ def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=
     return _fit_and_save(policy.train(), data, val_demos, b, log, out, seed, progress, f"adapt {strategy}", True,
                          extra_keys=("tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed",
                                      "train_seconds", "steps", "batch", "lr", "recipe", "demos_per_task",
-                                     "trainable_params", "copied_component", "train_mode"), params=params)
+                                     "trainable_params", "copied_component", "train_mode"), params=params,
+                         mode=mode)
 
 
 def _check_pretrained(policy, path):

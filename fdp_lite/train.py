@@ -8,7 +8,8 @@ global random state is neither read nor changed.
 
 `mode` says how each step is computed (the weights stay float32 in every mode):
   "fp32"          float32, AdamW's multi-tensor kernel: the default, as before these modes existed;
-  "fused"         float32, AdamW's fused kernel (one pass over the weights; ~4x faster optimizer step);
+  "fused"         float32, AdamW's fused kernel (one pass over the weights; ~4x faster optimizer step)
+                  and the EMA in one multi-tensor kernel;
   "bf16"          "fused", with the forward pass under CPU bfloat16 autocast (matrix products in bf16);
   "compile-bf16"  "bf16", with the loss compiled by torch.compile;
   "auto"          what `auto_mode` picks for this machine and run length.
@@ -106,7 +107,14 @@ class Trainer:
         self.ema = copy.deepcopy(model).eval().requires_grad_(False)
         trained = {id(p) for p in self.params}  # the EMA follows only what trains: the rest stays bit for bit
         self.pairs = [(e, p) for e, p in zip(self.ema.parameters(), model.parameters()) if id(p) in trained]
-        self.loss_fn = torch.compile(model.compute_loss) if self.mode == "compile-bf16" else model.compute_loss
+        self.loss_fn = model.compute_loss
+        if self.mode == "compile-bf16":
+            import torch._inductor.config as inductor
+
+            # compile in this process: a pool of compile workers would only compete for the cores the
+            # arm commands' jobs use (one each), and each of its processes prints torch.jit's deprecation
+            inductor.compile_threads = 1
+            self.loss_fn = torch.compile(model.compute_loss)
         bf16 = self.mode in ("bf16", "compile-bf16")
         self.autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if bf16 else nullcontext
 
@@ -123,19 +131,25 @@ class Trainer:
                 return self.loss_fn(batch, generator=generator)
 
     def step(self, batch, generator):
-        loss = self.loss(batch, generator)
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"loss: got {loss.item()} at step {self.count}, expected a finite value")
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
+        with warnings.catch_warnings():
+            # compiling (the first step's forward and backward) imports torch.jit, which warns of its own deprecation
+            warnings.filterwarnings("ignore", message=".*torch.jit.script_method.*", category=DeprecationWarning)
+            loss = self.loss(batch, generator)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"loss: got {loss.item()} at step {self.count}, expected a finite value")
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
         if self.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
         self.opt.step()
         self.sched.step()
         with torch.no_grad():
             d = ema_decay(self.count, self.ema_power)
-            for e, p in self.pairs:
-                e.mul_(d).add_(p.detach(), alpha=1 - d)
+            if self.mode == "fp32":
+                for e, p in self.pairs:
+                    e.mul_(d).add_(p.detach(), alpha=1 - d)
+            elif self.pairs:  # the same average, e + (1 - d)(p - e), in one multi-tensor kernel
+                torch._foreach_lerp_([e for e, _ in self.pairs], [p.detach() for _, p in self.pairs], 1 - d)
             for e, b in zip(self.ema.buffers(), self.model.buffers()):
                 e.copy_(b)
         self.count += 1
