@@ -34,17 +34,24 @@ def at_least(low):
     return parse
 
 
-def task_list(text):
-    """An argparse type: comma-separated arm task names, each a known one."""
+def task_list(text, check=None):
+    """An argparse type: comma-separated arm task names, each a known one (`check`: another test)."""
     from .envs.registry import check_task
 
     names = [t.strip() for t in str(text).split(",") if t.strip()]
     if not names:
         raise argparse.ArgumentTypeError(f"got {text!r}, expected comma-separated task names")
     try:
-        return [check_task(t) for t in names]
+        return [(check or check_task)(t) for t in names]
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def suite_task_list(text):
+    """An argparse type: comma-separated task names of either suite (arm tasks, MetaWorld tasks)."""
+    from .envs import check_suite_task  # dm_control
+
+    return task_list(text, check_suite_task)
 
 
 TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")  # fdp_lite.train.TRAIN_MODES (tested equal)
@@ -92,9 +99,10 @@ def build_parser():
     p.add_argument("--seed", type=at_least(0), default=0)
     p.add_argument("--out", required=True, help="demonstration file to write (.npz)")
     p.add_argument("--json", action="store_true")
-    p = sub.add_parser("eval", help="success rates of a checkpoint (or 'expert') on arm tasks, batched")
+    p = sub.add_parser("eval", help="success rates of a checkpoint (or 'expert') on arm or MetaWorld tasks, batched")
     p.add_argument("--checkpoint", required=True, help="a policy checkpoint, or 'expert' for the scripted experts")
-    p.add_argument("--tasks", required=True, type=task_list, help="comma-separated task names")
+    p.add_argument("--tasks", required=True, type=suite_task_list,
+                   help="comma-separated task names (arm tasks or MetaWorld tasks, e.g. door-open)")
     p.add_argument("--episodes", type=at_least(1), default=40)
     p.add_argument("--seed", type=at_least(0), default=1000)
     p.add_argument("--video", default=None, help="write an mp4 of the first episodes to this folder")
@@ -243,7 +251,7 @@ def collect_command(args):
 
 
 def eval_command(args):
-    """Success rates of a checkpoint (or the experts) on arm tasks, with 95% intervals."""
+    """Success rates of a checkpoint (or the experts) on arm or MetaWorld tasks, with 95% intervals."""
     import numpy as np
 
     from .evaluate import evaluate, load_agent  # dm_control

@@ -3,7 +3,8 @@
     result = evaluate(policy, "cube-red", episodes=40, seed=1000)    # a fdp_lite Policy
     result = evaluate("expert", "cube-red", episodes=40, seed=1000)  # the scripted experts
 
-`evaluate` runs the N episodes' environments in lockstep: episode i is `make_env(task)` reset
+`evaluate` runs the N episodes' environments in lockstep: episode i is `make_env(task)` (or, for
+a MetaWorld task, `fdp_lite.envs.metaworld_suite.MetaWorldEnv(task)`) reset
 with seed + i, and every control chunk makes ONE policy call for all live episodes (the stacked
 observation histories, (B, To, Do)), whose Ta actions each live environment then executes.
 Episodes that end (success or time limit) drop out of the batch. The policy's history of To
@@ -36,7 +37,7 @@ import torch
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
-from .envs import check_task, make_env, make_expert
+from .envs import check_suite_task, make_suite_env, make_suite_expert, suite_of
 from .vecenv import check_workers, vector_env
 
 
@@ -75,7 +76,8 @@ class PolicyAgent:
         c = self.policy.config
         if c.obs_dim != env.obs_dim or c.action_dim != env.action_dim:
             raise ValueError(f"checkpoint: got a policy with obs_dim {c.obs_dim}, action_dim {c.action_dim}, "
-                             f"expected obs_dim {env.obs_dim}, action_dim {env.action_dim} for task {task!r}")
+                             f"expected obs_dim {env.obs_dim}, action_dim {env.action_dim} for task {task!r} "
+                             f"(of the {suite_of(task)} suite; a policy trained on another suite cannot run it)")
         if self.image_shape and self.image_shape != tuple(env.image_obs().shape):
             raise ValueError(f"checkpoint: got a policy with image_shape {self.image_shape}, expected "
                              f"{tuple(env.image_obs().shape)} (env.image_obs()) for task {task!r}")
@@ -114,7 +116,7 @@ class ExpertAgent:
         pass
 
     def reset(self, i, env, obs, seed):
-        self.experts[i] = make_expert(self.task, seed=seed)
+        self.experts[i] = make_suite_expert(self.task, seed=seed)
         self.experts[i].reset(env)
 
     def observe(self, i, obs):
@@ -160,6 +162,9 @@ def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2,
     processes that stepped the environments; 1: this one).
     """
     task, episodes, seed = _check_args(task, episodes, seed)
+    if video_dir and video_episodes and suite_of(task) == "metaworld":
+        raise ValueError(f"video_dir: got {str(video_dir)!r} for the MetaWorld task {task!r}, expected None "
+                         f"(MetaWorld episodes are not recorded as videos yet)")
     workers = _workers(workers, episodes)
     start = time.perf_counter()
     agent_ = make_agent(agent, task, seed, options)
@@ -192,7 +197,7 @@ def env_pool(task, n, action_space="joint"):
     ~60 ms)."""
     pool = _POOL.setdefault((task, action_space), [])
     while len(pool) < n:
-        pool.append(make_env(task, action_space=action_space))
+        pool.append(make_suite_env(task, action_space=action_space))
     return pool[:n]
 
 
@@ -211,7 +216,7 @@ def _workers(workers, episodes):
 
 
 def _check_args(task, episodes, seed):
-    check_task(task)
+    check_suite_task(task)
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")
     if not isinstance(seed, (int, np.integer)) or seed < 0:

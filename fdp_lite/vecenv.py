@@ -85,9 +85,9 @@ def _worker(conn, task, action_space, ids):
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle (it closes us)
     faulthandler.enable()  # a crash in C (MuJoCo) prints where, on the inherited stderr
     try:
-        from .envs import make_env
+        from .envs import make_suite_env
 
-        envs = {i: make_env(task, action_space=action_space) for i in ids}
+        envs = {i: make_suite_env(task, action_space=action_space) for i in ids}
         env = envs[ids[0]]
         conn.send(("ok", {"obs_dim": env.obs_dim, "action_dim": env.action_dim}))
     except BaseException as e:
@@ -148,9 +148,9 @@ class VecEnv:
     """n environments of `task` in `workers` spawn processes (see the module docstring)."""
 
     def __init__(self, task, n, action_space="joint", workers=None):
-        from .envs import ACTION_SPACES, check_task
+        from .envs import ACTION_SPACES, check_suite_task
 
-        self.task = check_task(task)
+        self.task = check_suite_task(task)
         if action_space not in ACTION_SPACES:
             raise ValueError(f"action_space: got {action_space!r}, expected one of {sorted(ACTION_SPACES)}")
         if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:

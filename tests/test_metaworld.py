@@ -49,3 +49,37 @@ def test_an_expert_that_cannot_produce_the_demonstrations_is_a_clear_error(monke
     monkeypatch.setattr(mw, "MAX_STEPS", 20)
     with pytest.raises(ValueError, match=r"collect door-open: the expert succeeded in 0 of 2 episodes .*expected 1"):
         mw.collect_metaworld("door-open", 1, max_tries=2, progress=False)
+
+
+def test_the_batched_evaluator_runs_metaworld_tasks_in_and_out_of_process():
+    import torch
+
+    from fdp_lite.evaluate import evaluate
+    from fdp_lite.policies import PolicyConfig, make_policy
+
+    expert = evaluate("expert", "door-close", 3, seed=0, progress=False)
+    assert expert["successes"] == 3 and expert["ci95"][1] == 1.0
+    torch.manual_seed(0)
+    policy = make_policy("dp", PolicyConfig(obs_dim=mw.OBS_DIM, action_dim=mw.ACTION_DIM, width=32, depth=1,
+                                            num_inference_steps=2))
+    one, two = (evaluate(policy, "door-close", 2, seed=0, progress=False, workers=w) for w in (1, 2))
+    assert two["workers"] == 2 and one["episode_lengths"] == two["episode_lengths"]
+    assert one["success"] == two["success"]
+
+
+def test_a_policy_of_the_other_suite_is_refused():
+    from fdp_lite.evaluate import evaluate
+    from fdp_lite.policies import PolicyConfig, make_policy
+
+    arm_sized = make_policy("dp", PolicyConfig(obs_dim=55, action_dim=7, width=16, depth=1))
+    with pytest.raises(ValueError, match=r"expected obs_dim 39, action_dim 4 for task 'hammer' \(of the metaworld"):
+        evaluate(arm_sized, "hammer", 1, progress=False, workers=1)
+    with pytest.raises(ValueError, match=r"task: got 'hamer', expected an arm task .* or a MetaWorld task"):
+        evaluate("expert", "hamer", 1, progress=False)
+
+
+def test_videos_of_metaworld_episodes_are_refused_clearly(tmp_path):
+    from fdp_lite.evaluate import evaluate
+
+    with pytest.raises(ValueError, match=r"video_dir: got .* for the MetaWorld task 'hammer', expected None"):
+        evaluate("expert", "hammer", 1, video_dir=tmp_path, progress=False)
