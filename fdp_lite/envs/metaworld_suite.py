@@ -55,17 +55,22 @@ def split_of(name):
     return "pretrain" if check_metaworld_task(name) in MULTITASK else "adapt"
 
 
-_VARIATION_SETS = {}
+_BENCHMARKS = {}
 
 
-def variations(name, block):
-    """MetaWorld's 50 Task objects of `name` made with seed `block` (cached per process)."""
+def _mt1(name, block):
+    """MetaWorld's MT1 benchmark of `name` made with seed `block` (cached per process: ~0.7 s each)."""
     import metaworld
 
     key = (name, block)
-    if key not in _VARIATION_SETS:
-        _VARIATION_SETS[key] = metaworld.MT1(f"{name}-v3", seed=block).train_tasks
-    return _VARIATION_SETS[key]
+    if key not in _BENCHMARKS:
+        _BENCHMARKS[key] = metaworld.MT1(f"{name}-v3", seed=block)
+    return _BENCHMARKS[key]
+
+
+def variations(name, block):
+    """MetaWorld's 50 Task objects of `name` made with seed `block`."""
+    return _mt1(name, block).train_tasks
 
 
 class MetaWorldEnv:
@@ -75,10 +80,8 @@ class MetaWorldEnv:
     obs_dim, action_dim, max_steps, action_space = OBS_DIM, ACTION_DIM, MAX_STEPS, "delta-xyz"
 
     def __init__(self, name):
-        import metaworld
-
         self.name = check_metaworld_task(name)
-        self._env = metaworld.MT1(f"{name}-v3", seed=0).train_classes[f"{name}-v3"]()
+        self._env = _mt1(name, 0).train_classes[f"{name}-v3"]()  # the task's environment class (~0.15 s)
         self.t, self.success, self.obs, self.variation = 0, False, None, None
 
     def reset(self, seed):
