@@ -116,7 +116,7 @@ def test_checkpoint_of_the_wrong_size_is_a_clear_error(tmp_path, capsys):
 
 def test_bad_eval_arguments_are_usage_errors(tmp_path, capsys):
     for argv, message in ((["--checkpoint", "expert", "--tasks", "reach", "--episodes", "0"], "--episodes: got 0"),
-                          (["--checkpoint", "expert", "--tasks", "reach,nope"], "task: got 'nope', expected one of"),
+                          (["--checkpoint", "expert", "--tasks", "reach,nope"], "task: got 'nope', expected an arm"),
                           (["--checkpoint", str(tmp_path / "none.pt"), "--tasks", "reach"], "--checkpoint: got")):
         with pytest.raises(SystemExit) as e:
             main(["eval", *argv])
