@@ -25,6 +25,7 @@ import time
 import torch
 from torch import nn
 
+from .budget import ARM_BUDGET
 from .nets import take_member
 from .policies import FactorizedDiffusionPolicy, PolicyConfig, make_policy
 from .train import Trainer, auto_mode
@@ -133,13 +134,15 @@ def chunk_profile(policy, chunks=20, top=6):
                     for e in ops[:top]]}
 
 
-def _trainers(policies, modes, batch_size=256, steps=12000):
-    """(kind, mode) -> a training step on one fixed batch, for each policy (a fresh copy per mode)."""
+def _trainers(policies, modes, batch_size=256):
+    """(kind, mode) -> a training step on one fixed batch, for each policy (a fresh copy per mode),
+    scheduled for the course budget's steps."""
     import copy
 
-    gen = torch.Generator().manual_seed(0)
-    batch = {"obs": torch.randn(batch_size, 2, ARM_SIZES["obs_dim"], generator=gen),
-             "action": torch.rand(batch_size, 16, ARM_SIZES["action_dim"], generator=gen) * 2 - 1}
+    steps = ARM_BUDGET["course"]["steps"]
+    c, gen = next(iter(policies.values())).config, torch.Generator().manual_seed(0)
+    batch = {"obs": torch.randn(batch_size, c.n_obs_steps, c.obs_dim, generator=gen),
+             "action": torch.rand(batch_size, c.horizon, c.action_dim, generator=gen) * 2 - 1}
     fns = {}
     for kind, policy in policies.items():
         for mode in modes:
@@ -167,7 +170,7 @@ def arm_recipe(repeats=30, train_repeats=8, seed=0, train_modes=False):
     alone = _side_by_side({"baddbmm": lambda: torch.baddbmm(w.bias, h, w.weight)}, repeats * 20)["baddbmm"]
     out["baddbmm_us_alone_hot_cache"] = round(alone * 1e6, 2)
 
-    auto = auto_mode(12000)
+    auto = auto_mode(ARM_BUDGET["course"]["steps"])
     modes = ["fp32", "fused", "bf16"] + (["compile-bf16"] if train_modes else [])
     fns = _trainers({"fdp": fdp, "dp": dp}, modes)
     if train_modes:
@@ -177,7 +180,8 @@ def arm_recipe(repeats=30, train_repeats=8, seed=0, train_modes=False):
             out.setdefault("train_first_step_seconds", {})[k] = round(time.perf_counter() - start, 1)
     train = {k: v * 1e3 for k, v in _side_by_side(fns, train_repeats).items()}
     out["train_step_ms_batch_256"] = {k: round(v, 2) for k, v in train.items()}
-    out["train_auto_mode"] = {"mode": auto, "steps": 12000, "why": "fdp_lite.train.auto_mode on this machine"}
+    out["train_auto_mode"] = {"mode": auto, "steps": ARM_BUDGET["course"]["steps"],
+                              "why": "fdp_lite.train.auto_mode on this machine"}
     best = auto if auto in modes else "bf16"
     r = {"fdp_over_dp_inference_batch_1": infer[1]["fdp_batched"] / infer[1]["dp_matched"],
          "fdp_over_dp_inference_batch_40": infer[40]["fdp_batched"] / infer[40]["dp_matched"],

@@ -17,6 +17,7 @@ global random state is neither read nor changed.
 without bf16, was slower than fp32 on the course's machine, so it is not offered).
 """
 import copy
+import functools
 import math
 import os
 import shutil
@@ -33,11 +34,13 @@ TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")
 COMPILE_MIN_STEPS = 2000  # compiling costs ~20-40 s on a 2-core CPU: only worth it for runs this long
 
 
+@functools.cache
 def cpu_has_bf16():
     """Whether this CPU multiplies bfloat16 matrices natively (AMX-BF16 or AVX512-BF16), so that
-    bf16 autocast is a speed-up and not an emulation (read from /proc/cpuinfo: Linux only)."""
+    bf16 autocast is a speed-up and not an emulation (read from /proc/cpuinfo once: Linux only)."""
     try:
-        flags = open("/proc/cpuinfo").read().split()
+        with open("/proc/cpuinfo") as f:
+            flags = f.read().split()
     except OSError:
         return False
     return "amx_bf16" in flags or "avx512_bf16" in flags
@@ -107,8 +110,10 @@ class Trainer:
         self.ema = copy.deepcopy(model).eval().requires_grad_(False)
         trained = {id(p) for p in self.params}  # the EMA follows only what trains: the rest stays bit for bit
         self.pairs = [(e, p) for e, p in zip(self.ema.parameters(), model.parameters()) if id(p) in trained]
-        self.loss_fn = model.compute_loss
-        if self.mode == "compile-bf16":
+        self.ema_tensors = [e for e, _ in self.pairs]  # the EMA's side and the live side, for one lerp
+        self.live_tensors = [p.detach() for _, p in self.pairs]
+        self.loss_fn, self.compiled = model.compute_loss, self.mode == "compile-bf16"
+        if self.compiled:
             import torch._inductor.config as inductor
 
             # compile in this process: a pool of compile workers would only compete for the cores the
@@ -123,17 +128,18 @@ class Trainer:
             try:
                 return self.loss_fn(batch, generator=generator)
             except Exception as e:  # a compiler that fails on the first step: go on uncompiled, and say so
-                if self.loss_fn is self.model.compute_loss or self.count > 0:
+                if not self.compiled or self.count > 0:
                     raise
                 warnings.warn(f"torch.compile failed ({type(e).__name__}: {e}); training with mode 'bf16' instead",
                               stacklevel=3)
-                self.loss_fn, self.mode = self.model.compute_loss, "bf16"
+                self.loss_fn, self.mode, self.compiled = self.model.compute_loss, "bf16", False
                 return self.loss_fn(batch, generator=generator)
 
     def step(self, batch, generator):
-        with warnings.catch_warnings():
-            # compiling (the first step's forward and backward) imports torch.jit, which warns of its own deprecation
-            warnings.filterwarnings("ignore", message=".*torch.jit.script_method.*", category=DeprecationWarning)
+        compiling = self.compiled and self.count == 0
+        with warnings.catch_warnings() if compiling else nullcontext():
+            if compiling:  # compiling (this step's forward and backward) imports torch.jit, which warns of itself
+                warnings.filterwarnings("ignore", message=".*torch.jit.script_method.*", category=DeprecationWarning)
             loss = self.loss(batch, generator)
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"loss: got {loss.item()} at step {self.count}, expected a finite value")
@@ -149,7 +155,7 @@ class Trainer:
                 for e, p in self.pairs:
                     e.mul_(d).add_(p.detach(), alpha=1 - d)
             elif self.pairs:  # the same average, e + (1 - d)(p - e), in one multi-tensor kernel
-                torch._foreach_lerp_([e for e, _ in self.pairs], [p.detach() for _, p in self.pairs], 1 - d)
+                torch._foreach_lerp_(self.ema_tensors, self.live_tensors, 1 - d)
             for e, b in zip(self.ema.buffers(), self.model.buffers()):
                 e.copy_(b)
         self.count += 1

@@ -83,3 +83,11 @@ def test_the_command_line_offers_the_library_modes():
     from fdp_lite import cli
 
     assert cli.TRAIN_MODES == train.TRAIN_MODES
+
+
+@pytest.mark.parametrize("mode", ["fp32", "bf16"])
+def test_an_error_of_the_first_step_is_raised_as_it_is_when_nothing_compiles(mode, recwarn):
+    bad = lambda g: {"obs": torch.randn(4, 2, 6, generator=g), "action": torch.zeros(4, 8, 2)}  # noqa: E731
+    with pytest.raises(ValueError, match=r"batch\['obs'\]: got shape \(4, 2, 6\)"):
+        fit(make_policy("dp", CFG), bad, 3, progress=False, mode=mode)
+    assert not [w for w in recwarn if "torch.compile failed" in str(w.message)]

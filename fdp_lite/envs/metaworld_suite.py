@@ -1,8 +1,8 @@
 """MetaWorld v3 tasks (the paper's simulation benchmark) behind the arm tasks' environment interface.
 
-    env = make_metaworld_env("door-open")            # MetaWorldEnv: reset(seed) -> obs (39,)
+    env = MetaWorldEnv("door-open")                  # reset(seed) -> obs (39,)
     obs = env.reset(seed=0)                          # step(a (4,)) -> (obs, success, done, info)
-    expert = make_metaworld_expert("door-open")      # MetaWorld's scripted policy: expert.act(env)
+    expert = MetaWorldExpert("door-open")            # MetaWorld's scripted policy: expert.act(env)
     summary = collect_metaworld("door-open", 25)     # 25 successful expert episodes, as Demos
 
 Tasks: the paper's six multitask tasks (MULTITASK) and four adaptation tasks (ADAPT), by their
@@ -113,10 +113,6 @@ class MetaWorldEnv:
         return self.obs[:3].copy()
 
 
-def make_metaworld_env(name):
-    return MetaWorldEnv(name)
-
-
 class MetaWorldExpert:
     """MetaWorld's scripted policy for a task, acting on the env's current observation."""
 
@@ -136,10 +132,6 @@ class MetaWorldExpert:
             return np.clip(self.policy.get_action(env.obs), -1.0, 1.0).astype(np.float32)
 
 
-def make_metaworld_expert(name, seed=None):
-    return MetaWorldExpert(name)
-
-
 def collect_metaworld(task, episodes, seed=0, out=None, max_tries=None, progress=True):
     """`episodes` successful expert episodes of `task`, trying env seeds seed, seed+1, ... and
     keeping only the successful ones, at most `max_tries` tries (default 2 × episodes): a ValueError
@@ -150,9 +142,9 @@ def collect_metaworld(task, episodes, seed=0, out=None, max_tries=None, progress
     from ..data.demos import Demos, save_demos
 
     check_metaworld_task(task)
-    for name, value in (("episodes", episodes), ("seed", seed)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < (1 if name == "episodes" else 0):
-            raise ValueError(f"{name}: got {value!r}, expected an integer >= {1 if name == 'episodes' else 0}")
+    for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name}: got {value!r}, expected an integer >= {low}")
     max_tries = 2 * episodes if max_tries is None else max_tries
     if out is not None and Path(out).suffix != ".npz":
         raise ValueError(f"out: got {str(out)!r}, expected a path ending in .npz")
