@@ -8,6 +8,7 @@ beside the pretrained policy's own score on both. `reproduce arm-adapt-tuning` c
 and learning rate of ADAPT_BUDGET's course row on validation seeds. Both are resumable: an entry
 already in the table with the same settings is kept, not re-run.
 """
+import json
 from pathlib import Path
 
 import numpy as np
@@ -16,11 +17,12 @@ import torch
 from .budget import ADAPT_BUDGET, row
 from .budget import check as check_budget
 from .checkpoint import load_checkpoint
-from .envs import task_names
+from .envs import suite_tasks, task_names
 from .evaluate import wilson_interval
 from .experiments import (
     ARM_RECIPE,
     EVAL_SEED,
+    SUITES,
     VAL_SEED,
     adapt_arm,
     evaluate_tasks,
@@ -33,8 +35,12 @@ from .paths import REPO, build_dir, repo_relative, write_json_atomic
 
 KINDS = {"full": ("dp", "sdp", "mode", "fdp"), "router": ("sdp", "mode", "fdp"),
          "router_encoder": ("sdp", "mode", "fdp"), "new_module": ("sdp", "mode", "fdp")}
-DEMOS = {"fast": (3,), "course": (10, 50), "full": (10, 50)}  # demonstrations per new task
-EPISODES = {"fast": 3, "course": 40, "full": 100}  # evaluation episodes per task
+# per suite: demonstrations per new task, evaluation episodes per new task and per old task
+# (MetaWorld: the paper's 10 demonstrations and 60 episodes; the old tasks' forgetting, beyond the paper, on 20)
+DEMOS = {"arm": {"fast": (3,), "course": (10, 50), "full": (10, 50)},
+         "metaworld": {"fast": (3,), "course": (10,), "full": (10,)}}
+EPISODES = {"arm": {"fast": 3, "course": 40, "full": 100}, "metaworld": {"fast": 3, "course": 60, "full": 60}}
+OLD_EPISODES = {"arm": EPISODES["arm"], "metaworld": {"fast": 2, "course": 20, "full": 40}}
 PRETRAINED = "data/results/arm_multitask.json"
 # the tuning study: one shared (steps, lr) for every strategy, chosen on validation seeds
 TUNING = {"strategies": (("fdp", "new_module"), ("fdp", "full"), ("dp", "full")),
@@ -110,38 +116,47 @@ def _run(table, out, jobs, entries_of, progress, jobs_at_once, settle):
 def _pretrained(results, kind, seed):
     path = results_checkpoint(results, kind, seed)
     if path is None:
+        experiment = json.loads(Path(results).read_text()).get("experiment_id", "arm-multitask") \
+            if Path(results).exists() else "arm-multitask"
         raise FileNotFoundError(f"pretrained: no {kind} seed {seed} checkpoint for {results}; train it with "
-                                f"`python -m fdp_lite reproduce arm-multitask --seeds {seed + 1}`")
+                                f"`python -m fdp_lite reproduce {experiment} --seeds {seed + 1}`")
     return path
 
 
-def reproduce_arm_adaptation(budget="course", seeds=3, out=None, pretrained=None, jobs_at_once=2, progress=True,
-                             command=None):
-    """Adapt every (kind, seed) pretrained checkpoint with every strategy it takes, on each number of
-    demonstrations in DEMOS[budget]; evaluate on the new and old tasks (env seeds EVAL_SEED +
-    1000 * seed, EPISODES[budget] per task). The table is written after every job."""
+def reproduce_adaptation(budget="course", seeds=3, out=None, pretrained=None, jobs_at_once=2, progress=True,
+                         command=None, suite="arm"):
+    """`reproduce arm-adaptation` / `metaworld-adaptation`: adapt every (kind, seed) pretrained
+    checkpoint of the suite's multitask table with every strategy it takes, on each number of
+    demonstrations in DEMOS[suite][budget]; evaluate on the new and old tasks (env seeds EVAL_SEED +
+    1000 * seed, EPISODES / OLD_EPISODES per task). The table is written after every job."""
     budget = check_budget(budget)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 1")
-    settings = row(ADAPT_BUDGET, budget)
-    pretrained = Path(pretrained) if pretrained else REPO / PRETRAINED
-    new_tasks, old_tasks = task_names("adapt"), task_names("pretrain")
-    out = Path(out) if out else build_dir("results") / "arm_adaptation.json"
-    table = load_table(out, "arm-adaptation", budget) or {}
+    if suite not in SUITES:
+        raise ValueError(f"suite: got {suite!r}, expected one of {', '.join(SUITES)}")
+    settings = row(SUITES[suite]["adapt_budget"], budget)
+    pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite}_multitask.json"
+    new_tasks, old_tasks = suite_tasks(suite, "adapt"), suite_tasks(suite, "pretrain")
+    experiment = f"{suite}-adaptation"
+    out = Path(out) if out else build_dir("results") / f"{suite}_adaptation.json"
+    table = load_table(out, experiment, budget) or {}
     old_rows, old_pre = table.get("rows", {}), table.get("pretrained", {})
-    episodes = EPISODES[budget]
-    table.update({"experiment_id": "arm-adaptation",
-                  "experiment": "arm-adaptation: pretrained multitask policies adapted to the 2 held-out tasks",
-                  "command": command or (f"python -m fdp_lite reproduce arm-adaptation --budget {budget} --seeds "
+    episodes, old_episodes, demos_list = EPISODES[suite][budget], OLD_EPISODES[suite][budget], DEMOS[suite][budget]
+    table.update({"experiment_id": experiment,
+                  "experiment": f"{experiment}: pretrained multitask policies adapted to the {len(new_tasks)} "
+                                f"held-out tasks",
+                  "command": command or (f"python -m fdp_lite reproduce {experiment} --budget {budget} --seeds "
                                          f"{seeds} --out {out}"),
                   "budget": budget, "settings": settings, "pretrained_results": repo_relative(pretrained),
-                  "new_tasks": new_tasks, "old_tasks": old_tasks, "demos_per_task": list(DEMOS[budget]),
-                  "eval_seeds": f"env seeds {EVAL_SEED} + 1000 * seed .. + {episodes - 1} per task",
+                  "new_tasks": new_tasks, "old_tasks": old_tasks, "demos_per_task": list(demos_list),
+                  "eval_seeds": f"env seeds {EVAL_SEED} + 1000 * seed .. + {episodes - 1} per new task, "
+                                f".. + {old_episodes - 1} per old task",
                   "machine": machine_info(), "seeds_requested": seeds, "rows": {}, "pretrained": {}})
-    committed = out.parent.parent / "checkpoints" / "arm_adaptation" if out.parent.name == "results" else out.parent
-    local = build_dir("checkpoints", "arm_adaptation") if out.parent.name == "results" else out.parent
+    folder = experiment.replace("-", "_")
+    committed = out.parent.parent / "checkpoints" / folder if out.parent.name == "results" else out.parent
+    local = build_dir("checkpoints", folder) if out.parent.name == "results" else out.parent
     jobs = {}
-    base = dict(new_tasks=new_tasks, old_tasks=old_tasks, episodes=episodes, old_episodes=episodes, budget=budget,
+    base = dict(new_tasks=new_tasks, old_tasks=old_tasks, episodes=episodes, old_episodes=old_episodes, budget=budget,
                 settings=settings)
     for seed in range(seeds):
         for kind in KINDS["full"]:
@@ -155,7 +170,7 @@ def reproduce_arm_adaptation(budget="course", seeds=3, out=None, pretrained=None
                 jobs[(kind, "pretrained", seed)] = dict(base, checkpoint=ckpt, strategy=None, demos=0, seed=seed,
                                                         eval_seed=EVAL_SEED + 1000 * seed)
     for seed in range(seeds):
-        for demos in DEMOS[budget]:
+        for demos in demos_list:
             for strategy, kinds in KINDS.items():
                 for kind in kinds:
                     name = f"{kind}/{strategy}/{demos}"
@@ -168,7 +183,7 @@ def reproduce_arm_adaptation(budget="course", seeds=3, out=None, pretrained=None
                     if kept:
                         r["per_seed"].append(kept[0])
                         continue
-                    keep = kind == "fdp" and seed == 0 and demos == DEMOS[budget][0]  # committed: notebook 07's
+                    keep = kind == "fdp" and seed == 0 and demos == demos_list[0]  # committed: notebooks 07, 09
                     path = (committed if keep else local) / f"{kind}_{strategy}_d{demos}_s{seed}.pt"
                     jobs[(kind, strategy, demos, seed)] = dict(base, checkpoint=ckpt, strategy=strategy, demos=demos,
                                                                seed=seed, out=path, eval_seed=EVAL_SEED + 1000 * seed)
@@ -182,7 +197,7 @@ def reproduce_arm_adaptation(budget="course", seeds=3, out=None, pretrained=None
     def entries_of(key):
         return table["pretrained"][key[0]] if key[1] == "pretrained" else table["rows"][f"{key[0]}/{key[1]}/{key[2]}"]
 
-    return _run(table, out, jobs, entries_of, progress, jobs_at_once, ARM_RECIPE["settle"])
+    return _run(table, out, jobs, entries_of, progress, jobs_at_once, SUITES[suite]["recipe"]["settle"])
 
 
 def reproduce_arm_adapt_tuning(budget="course", out=None, pretrained=None, jobs_at_once=2, progress=True,

@@ -28,6 +28,22 @@ ARM_BUDGET = {
 }
 
 
+# MetaWorld (`--suite metaworld`): the paper's demonstration counts (25 per multitask task, 10 per
+# adaptation task) and evaluation episodes (40 per multitask task, 60 per adaptation task); steps
+# and batch as the arm course row (why: beside METAWORLD_RECIPE in fdp_lite.experiments). The paper
+# does not print its training length; the full row trains 4x longer at twice the batch, for a GPU.
+METAWORLD_BUDGET = {
+    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=3, val_points=2),
+    "course": dict(demos=25, steps=12000, batch=128, eval_episodes=40, val_points=16),
+    "full": dict(demos=25, steps=50000, batch=256, eval_episodes=40, val_points=25),
+}
+METAWORLD_ADAPT_BUDGET = {
+    "fast": dict(steps=20, batch=32, lr=1e-3, val_points=2),
+    "course": dict(steps=1000, batch=128, lr=1e-3, val_points=10),
+    "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
+}
+
+
 def check(name):
     """Return `name` if it is a known budget, else raise a clear ValueError."""
     if name not in BUDGETS:

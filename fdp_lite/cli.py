@@ -16,7 +16,8 @@ from .report import table
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adapt.STRATEGIES (checked by a test)
 EXPERIMENTS = ("arm-multitask", "arm-recipe", "arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos",
-               "arm-train-modes")
+               "arm-train-modes", "metaworld-multitask", "metaworld-recipe", "metaworld-adaptation")
+SUITES = ("arm", "metaworld")  # fdp_lite.envs.SUITES
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}
 
 
@@ -116,22 +117,25 @@ def build_parser():
     p.add_argument("--components", action="store_true",
                    help="each component's sampled chunk (<out>) and rollout (<out stem>_rollouts.html), and the "
                    "composition's; needs --checkpoint")
-    p = sub.add_parser("train", help="train one policy on arm-task demonstrations")
-    p.add_argument("--suite", default="arm", choices=("arm",))
-    p.add_argument("--tasks", required=True, type=task_list, help="comma-separated task names")
+    p = sub.add_parser("train", help="train one policy on arm-task or MetaWorld demonstrations")
+    p.add_argument("--suite", default="arm", choices=SUITES, help="the suite the tasks are of (default arm)")
+    p.add_argument("--tasks", required=True, type=suite_task_list,
+                   help="comma-separated task names of the suite (e.g. cube-red,place-low or door-open,hammer)")
     p.add_argument("--policy", required=True, choices=POLICY_KINDS)
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seed", type=at_least(0), default=0)
-    p.add_argument("--out", default=None, help="checkpoint path (default build/checkpoints/arm_<policy>_s<seed>.pt)")
+    p.add_argument("--out", default=None,
+                   help="checkpoint path (default build/checkpoints/<suite>_<policy>_s<seed>.pt)")
     p.add_argument("--demos", default=None,
                    help="folder of <task>.npz demonstrations (default: collect into build/demos)")
     add_train_mode(p)
     add_threads(p)
-    p = sub.add_parser("adapt", help="adapt a pretrained multitask arm policy to new tasks")
+    p = sub.add_parser("adapt", help="adapt a pretrained multitask policy (arm or MetaWorld) to new tasks")
+    p.add_argument("--suite", default="arm", choices=SUITES, help="the suite the checkpoint and tasks are of")
     p.add_argument("--checkpoint", required=True, help="a pretrained multitask checkpoint (python -m fdp_lite train)")
     p.add_argument("--strategy", required=True, choices=STRATEGIES)
-    p.add_argument("--tasks", type=task_list, default=None,
-                   help="comma-separated task names (default: the held-out split, cube-blue,place-high)")
+    p.add_argument("--tasks", type=suite_task_list, default=None,
+                   help="comma-separated task names (default: the suite's held-out split; arm: cube-blue,place-high)")
     p.add_argument("--demos", type=at_least(1), default=10, help="demonstrations per task")
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seed", type=at_least(0), default=0)
@@ -145,9 +149,9 @@ def build_parser():
     p.add_argument("--seeds", type=at_least(1), default=3)
     p.add_argument("--out", default=None, help="the results JSON (default data/results/<experiment>.json, "
                                                  "dashes as underscores)")
-    p.add_argument("--pretrained", default=None, help="arm-adaptation, arm-adapt-tuning, arm-components, arm-demos: "
-                                                      "the arm-multitask results they start from or reuse "
-                                                      "(default data/results/arm_multitask.json)")
+    p.add_argument("--pretrained", default=None, help="arm-adaptation, arm-adapt-tuning, arm-components, arm-demos, "
+                                                      "metaworld-adaptation: the multitask results they start from "
+                                                      "or reuse (default data/results/<suite>_multitask.json)")
     p.add_argument("--jobs", type=at_least(1), default=2, help="(policy, seed) jobs run at once, one CPU thread each")
     add_threads(p)
     return parser
@@ -328,6 +332,17 @@ def render_components(args):
     return 0
 
 
+def check_suite(suite, tasks):
+    """`tasks` if every one is of `suite`, else a ValueError naming the ones that are not."""
+    from .envs import suite_of
+
+    other = [t for t in tasks if suite_of(t) != suite]
+    if other:
+        raise ValueError(f"--tasks: got {', '.join(other)}, not tasks of the --suite {suite!r} (pass --suite "
+                         f"{suite_of(other[0])} for them)")
+    return tasks
+
+
 def train_command(args):
     """Train one policy on arm-task demonstrations; prints its log's summary as JSON."""
     import numpy as np
@@ -336,6 +351,7 @@ def train_command(args):
     from .experiments import train_arm  # dm_control
 
     torch.set_num_threads(args.threads)
+    check_suite(args.suite, args.tasks)
     log = train_arm(args.tasks, args.policy, args.budget, args.seed, args.out, args.demos,
                     recipe={"train_mode": args.train_mode})
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
@@ -350,10 +366,12 @@ def adapt_command(args):
     import numpy as np
     import torch
 
+    from .envs import suite_tasks
     from .experiments import adapt_arm  # dm_control
 
     torch.set_num_threads(args.threads)
-    log = adapt_arm(args.checkpoint, args.strategy, args.tasks, args.demos, args.budget, args.seed, args.out,
+    tasks = check_suite(args.suite, args.tasks) if args.tasks else suite_tasks(args.suite, "adapt")
+    log = adapt_arm(args.checkpoint, args.strategy, tasks, args.demos, args.budget, args.seed, args.out,
                     mode=args.train_mode)
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
     keys = ("policy", "strategy", "tasks", "pretrain_tasks", "params", "trainable_params", "steps", "train_seconds",
@@ -367,15 +385,16 @@ def reproduce_command(args):
     """One of the paper's experiments, resumable; prints the table's summary."""
     import torch
 
-    from .adapt_study import reproduce_arm_adapt_tuning, reproduce_arm_adaptation  # dm_control
+    from .adapt_study import reproduce_adaptation, reproduce_arm_adapt_tuning  # dm_control
     from .component_study import reproduce_arm_components, reproduce_arm_demos
-    from .experiments import reproduce_arm_multitask, reproduce_arm_recipe
+    from .experiments import reproduce_multitask, reproduce_recipe
 
     torch.set_num_threads(args.threads)
     command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
     out = args.out or RESULTS[args.experiment]
-    if args.experiment == "arm-recipe":
-        result = reproduce_arm_recipe(args.budget, out, args.jobs, command=command)
+    suite = args.experiment.split("-")[0]
+    if args.experiment in ("arm-recipe", "metaworld-recipe"):
+        result = reproduce_recipe(args.budget, out, args.jobs, command=command, suite=suite)
         for name in result["ranking"]:
             r = result["rows"][name]
             print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
@@ -406,13 +425,14 @@ def reproduce_command(args):
         for label, r in result.get("component_alone", {}).get("rows", {}).items():
             print(f"{label:28s} alone: mean success {r['mean_success']:.3f}")
         return 0
-    if args.experiment == "arm-adaptation":
-        result = reproduce_arm_adaptation(args.budget, args.seeds, out, args.pretrained, args.jobs, command=command)
+    if args.experiment in ("arm-adaptation", "metaworld-adaptation"):
+        result = reproduce_adaptation(args.budget, args.seeds, out, args.pretrained, args.jobs, command=command,
+                                      suite=suite)
         for name, r in {**{f"{k}/pretrained": v for k, v in result["pretrained"].items()}, **result["rows"]}.items():
             print(f"{name:28s} new {r['new_success']:.3f}  old {r['old_success']:.3f}  "
                   f"trainable {r.get('trainable_params', 0):>8d}  train {r.get('train_seconds_mean', 0)} s")
         return 0
-    result = reproduce_arm_multitask(args.budget, args.seeds, out, jobs_at_once=args.jobs, command=command)
+    result = reproduce_multitask(args.budget, args.seeds, out, jobs_at_once=args.jobs, command=command, suite=suite)
     for kind, row in result["policies"].items():
         if row["per_seed"]:
             print(f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "

@@ -37,7 +37,7 @@ import torch
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
-from .envs import check_suite_task, make_suite_env, make_suite_expert, suite_of
+from .envs import SUITE_ACTION_SPACES, check_action_space, check_suite_task, make_suite_env, make_suite_expert, suite_of
 from .vecenv import check_workers, vector_env
 
 
@@ -170,10 +170,10 @@ def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2,
     agent_ = make_agent(agent, task, seed, options)
     recording = bool(video_dir) and video_episodes != 0
     if workers > 1 and type(agent_) is PolicyAgent and not agent_.image_shape and not recording:
-        vec = vector_env(task, episodes, _action_space(agent), workers)
+        vec = vector_env(task, episodes, _action_space(agent, task), workers)
         return _run(agent_, task, list(range(episodes)), seed, None, lockstep=True, start=start, video_dir=None,
                     video_episodes=0, progress=progress, vec=vec)
-    envs = env_pool(task, episodes, _action_space(agent))
+    envs = env_pool(task, episodes, _action_space(agent, task))
     return _run(agent_, task, list(range(episodes)), seed, lambda i: envs[i],
                 lockstep=True, start=start, video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
@@ -183,7 +183,7 @@ def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_
     """The same episodes as `evaluate`, played one after another in one environment."""
     task, episodes, seed = _check_args(task, episodes, seed)
     start = time.perf_counter()
-    env = env_pool(task, 1, _action_space(agent))[0]
+    env = env_pool(task, 1, _action_space(agent, task))[0]
     return _run(make_agent(agent, task, seed, options), task, list(range(episodes)), seed, lambda i: env,
                 lockstep=False, start=start, video_dir=video_dir, video_episodes=video_episodes, progress=progress)
 
@@ -191,19 +191,26 @@ def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_
 _POOL = {}
 
 
-def env_pool(task, n, action_space="joint"):
+def env_pool(task, n, action_space=None):
     """n environments of `task` reading actions in `action_space`, built once per process and
     reused (every episode starts with reset(seed), which sets the whole state; building one takes
     ~60 ms)."""
+    action_space = check_action_space(task, action_space)
     pool = _POOL.setdefault((task, action_space), [])
     while len(pool) < n:
         pool.append(make_suite_env(task, action_space=action_space))
     return pool[:n]
 
 
-def _action_space(agent):
-    """The action space a policy's actions are in ("joint" for the experts and older policies)."""
-    return getattr(getattr(agent, "config", None), "action_space", "joint")
+def _action_space(agent, task):
+    """The action space a policy's actions are in (None for the experts: the suite's own); a
+    ValueError when the task's suite has no such action space (a policy of the other suite)."""
+    space = getattr(getattr(agent, "config", None), "action_space", None)
+    if space is not None and space not in SUITE_ACTION_SPACES[suite_of(task)]:
+        raise ValueError(f"checkpoint: got a policy acting in the {space!r} action space, expected one of "
+                         f"{', '.join(SUITE_ACTION_SPACES[suite_of(task)])} for task {task!r} (of the {suite_of(task)} "
+                         f"suite; a policy trained on another suite cannot run it)")
+    return space
 
 
 def _workers(workers, episodes):

@@ -1,5 +1,7 @@
-"""Arm-suite experiments: train one policy on arm-task demonstrations (`train`), and the paper's
-multitask comparison, FDP vs DP vs SDP vs MoDE with no task id (`reproduce arm-multitask`).
+"""Experiments on the arm tasks and on MetaWorld (two suites, one pipeline): train one policy on a
+suite's demonstrations (`train`), and the paper's multitask comparison, FDP vs DP vs SDP vs MoDE
+with no task id (`reproduce arm-multitask`, `reproduce metaworld-multitask`). The suite follows
+from the task names; SUITES holds each suite's budget table and recipe.
 
 Fair comparison, as in the paper: every policy sees the same demonstrations, the same number of
 gradient steps and batches, the same windows (2 obs, 16-step chunk, 8 executed); parameter counts
@@ -19,12 +21,22 @@ import numpy as np
 import torch
 
 from .adapt import STRATEGIES, most_used, trainable_parameters, upcycle
-from .budget import ADAPT_BUDGET, ARM_BUDGET, row
+from .budget import ADAPT_BUDGET, ARM_BUDGET, METAWORLD_ADAPT_BUDGET, METAWORLD_BUDGET, row
 from .budget import check as check_budget
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import SequenceDataset, concat, load_demos
 from .data.collection import collect
-from .envs import ACTION_SPACES, OBS_DIM, OBS_LAYOUT, TASKS, check_task, task_names
+from .envs import (
+    ACTION_SPACES,
+    METAWORLD_TASKS,
+    OBS_DIM,
+    OBS_LAYOUT,
+    TASKS,
+    metaworld_suite,
+    split_of,
+    suite_of,
+    suite_tasks,
+)
 from .evaluate import evaluate, wilson_interval
 from .normalizer import fit_normalizer
 from .paths import REPO, build_dir, repo_relative, write_json_atomic
@@ -59,6 +71,17 @@ ARM_POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim
 #   balance     draw each task's windows in equal share (else windows uniformly)
 #   settle      expert steps recorded past each demonstration's success (the goal reached and held)
 ARM_RECIPE = dict(prediction="sample", action="joint_rel", obs="all", gripper="raw", balance=True, settle=8)
+# MetaWorld's actions are relative already (the hand's position change), so "delta" is its one action
+# representation; the arm recipe's other choices carry over (x0 prediction, task-balanced windows);
+# no steps past success (a MetaWorld episode ends at success). Checked on validation seeds by
+# `reproduce metaworld-recipe` (METAWORLD_RECIPE_REASON).
+METAWORLD_RECIPE = dict(prediction="sample", action="delta", obs="all", gripper="raw", balance=True, settle=0)
+METAWORLD_RECIPE_REASON = "the arm recipe's choices where they apply; see data/results/metaworld_recipe.json"
+SUITES = {"arm": dict(budget=ARM_BUDGET, adapt_budget=ADAPT_BUDGET, recipe=ARM_RECIPE, reason=ARM_RECIPE_REASON,
+                      multitask="one policy for the 4 pretraining arm tasks, no task id"),
+          "metaworld": dict(budget=METAWORLD_BUDGET, adapt_budget=METAWORLD_ADAPT_BUDGET, recipe=METAWORLD_RECIPE,
+                            reason=METAWORLD_RECIPE_REASON,
+                            multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id")}
 BUDGET_KEYS = ("demos", "steps", "batch")  # recipe keys that override the budget row
 RECIPE_BEFORE_KEYS = dict(settle=0)  # what checkpoints trained before a recipe knob existed used
 LR = 1e-3
@@ -68,8 +91,10 @@ VAL_FRACTION = 0.1
 DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-dim observation, ee actions)
 
 
-def recipe_config(recipe, obs_dim):
+def recipe_config(recipe, obs_dim, suite="arm"):
     """The PolicyConfig fields a recipe sets (action space, relative dims, obs dims, target)."""
+    if suite == "metaworld":
+        return _metaworld_config({**METAWORLD_RECIPE, **recipe})
     r = {**ARM_RECIPE, **recipe}
     space = "ee" if r["action"].startswith("ee") else "joint"
     da = ACTION_SPACES[space]
@@ -91,13 +116,29 @@ def recipe_config(recipe, obs_dim):
                 binary_action_dims=(da - 1,) if r["gripper"] == "binary" else (), obs_indices=obs_indices)
 
 
+def _metaworld_config(r):
+    if r["action"] != "delta":
+        raise ValueError(f"recipe action: got {r['action']!r} for MetaWorld, expected 'delta' (its actions are the "
+                         f"hand's position change)")
+    if r["obs"] != "all":
+        raise ValueError(f"recipe obs: got {r['obs']!r} for MetaWorld, expected 'all'")
+    if r["gripper"] not in ("raw", "binary"):
+        raise ValueError(f"recipe gripper: got {r['gripper']!r}, expected 'raw' or 'binary'")
+    return dict(prediction=r["prediction"], action_space="delta", action_relative_to=(),
+                binary_action_dims=(metaworld_suite.ACTION_DIM - 1,) if r["gripper"] == "binary" else (),
+                obs_indices=())
+
+
 def _tasks(tasks):
+    """(names, the names not of the pretraining split, the suite) of comma-separated or listed tasks,
+    all of one suite."""
     names = [t.strip() for t in (tasks.split(",") if isinstance(tasks, str) else tasks) if t.strip()]
     if not names:
         raise ValueError(f"tasks: got {tasks!r}, expected one or more task names")
-    for t in names:
-        check_task(t)
-    return names, [t for t in names if TASKS[t].split != "pretrain"]
+    suites = sorted({suite_of(t) for t in names})
+    if len(suites) > 1:
+        raise ValueError(f"tasks: got {names}, tasks of the {' and '.join(suites)} suites, expected tasks of one suite")
+    return names, [t for t in names if split_of(t) != "pretrain"], suites[0]
 
 
 def demo_file(task, episodes, settle=0):
@@ -120,7 +161,9 @@ def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0):
                                         f"`python -m fdp_lite collect --task {task} --episodes N --out {path}`")
         else:
             path = demo_file(task, episodes, settle)
-            if not path.exists():
+            if not path.exists() and suite_of(task) == "metaworld":
+                metaworld_suite.collect_metaworld(task, episodes, seed=0, out=path, progress=progress)
+            elif not path.exists():
                 collect(task, episodes, seed=0, out=path, progress=progress, settle_steps=settle)
         paths.append(path)
     return paths
@@ -138,12 +181,12 @@ def split_episodes(demos, fraction=VAL_FRACTION):
     return demos.subset(np.flatnonzero(~val)), (demos.subset(np.flatnonzero(val)) if val.any() else None)
 
 
-def arm_config(kind, sizes, recipe=None, width=None, components=None):
-    """The PolicyConfig for `kind` on data of these sizes under a recipe, parameter-matched to FDP
-    (FDP's component width `width` and number of components, default ARM_POLICY's)."""
+def arm_config(kind, sizes, recipe=None, width=None, components=None, suite="arm"):
+    """The PolicyConfig for `kind` on data of these sizes under a recipe of `suite`, parameter-matched
+    to FDP (FDP's component width `width` and number of components, default ARM_POLICY's)."""
     policy = {**ARM_POLICY, **({"width": width} if width else {}),
               **({"num_components": components} if components else {})}
-    cfg = PolicyConfig(**sizes, **policy, **recipe_config(recipe or {}, sizes["obs_dim"]))
+    cfg = PolicyConfig(**sizes, **policy, **recipe_config(recipe or {}, sizes["obs_dim"], suite))
     return cfg if kind == "fdp" else match_params(kind, cfg, make_policy("fdp", cfg))
 
 
@@ -157,41 +200,44 @@ def validation_mse(policy, batch, seed=0):
 
 
 def train_arm(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progress=True, recipe=None):
-    """Train one policy on the demonstrations of `tasks`; writes the checkpoint (EMA weights) and
-    a training log `<out>.log.json`. Returns the log. `budget` names an ARM_BUDGET row.
+    """Train one policy on the demonstrations of `tasks` (arm or MetaWorld tasks, one suite); writes
+    the checkpoint (EMA weights) and a training log `<out>.log.json`. Returns the log. `budget` names
+    a row of the suite's budget table (ARM_BUDGET, METAWORLD_BUDGET).
 
     `recipe` overrides ARM_RECIPE's representation choices and the budget's `demos` / `steps` /
     `batch` (and `width`, FDP's component width, `components`, FDP's K, and `train_mode`, how the
     steps are computed: fdp_lite.train.TRAIN_MODES, default "auto") -- the studies' rows."""
-    b = {**row(ARM_BUDGET, budget)}
+    if kind not in POLICIES:
+        raise ValueError(f"policy: got {kind!r}, expected one of {sorted(POLICIES)}")
+    names, held_out, suite = _tasks(tasks)
+    b = {**row(SUITES[suite]["budget"], budget)}
     recipe = dict(recipe or {})
     for k in BUDGET_KEYS:
         b[k] = recipe.pop(k, b[k])
     width, components = recipe.pop("width", None), recipe.pop("components", None)
     mode = recipe.pop("train_mode", "auto")
-    if kind not in POLICIES:
-        raise ValueError(f"policy: got {kind!r}, expected one of {sorted(POLICIES)}")
-    names, held_out = _tasks(tasks)
     if held_out:
         warnings.warn(f"tasks: {held_out} are held out for adaptation (split 'adapt'); training on them "
                       f"leaks the adaptation tasks into pretraining", stacklevel=2)
-    full_recipe = {**ARM_RECIPE, **recipe}
-    out = Path(out) if out else build_dir("checkpoints") / f"arm_{kind}_s{seed}.pt"
+    full_recipe = {**SUITES[suite]["recipe"], **recipe}
+    out = Path(out) if out else build_dir("checkpoints") / f"{suite}_{kind}_s{seed}.pt"
     demos = concat([load_demos(p) for p in demo_paths(names, b["demos"], demos_dir, progress, full_recipe["settle"])])
     train_demos, val_demos = split_episodes(demos)
-    space = recipe_config(full_recipe, demos.obs_dim)["action_space"]
+    space = recipe_config(full_recipe, demos.obs_dim, suite)["action_space"]
     data = SequenceDataset(train_demos, action_space=space)
     torch.manual_seed(seed)
-    policy = make_policy(kind, arm_config(kind, data.policy_sizes(), full_recipe, width, components))
+    policy = make_policy(kind, arm_config(kind, data.policy_sizes(), full_recipe, width, components, suite))
     fit_normalizer(policy, data)
-    log = {"tasks": names, "policy": kind, "budget": budget, "seed": seed, "params": policy.num_params(),
+    log = {"suite": suite, "tasks": names, "policy": kind, "budget": budget, "seed": seed,
+           "params": policy.num_params(),
            "recipe": full_recipe, "demos_per_task": b["demos"],
            "config": policy.config.to_dict(), "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
            "steps": b["steps"], "batch": b["batch"], "lr": LR, "val_mse": []}
     return _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, f"train {kind}",
-                         full_recipe["balance"], extra_keys=("tasks", "budget", "seed", "train_seconds", "steps",
-                                                             "batch", "recipe", "demos_per_task", "train_mode"),
+                         full_recipe["balance"], extra_keys=("suite", "tasks", "budget", "seed", "train_seconds",
+                                                             "steps", "batch", "recipe", "demos_per_task",
+                                                             "train_mode"),
                          mode=mode)
 
 
@@ -228,28 +274,33 @@ def _fit_and_save(policy, data, val_demos, b, log, out, seed, progress, desc, ba
 def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=0, out=None, progress=True,
               settings=None, mode="auto"):
     """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
-    split) with `strategy` (fdp_lite.adapt.STRATEGIES), on `demos` demonstrations per task; sizes
-    and learning rate from ADAPT_BUDGET[budget] (`settings` overrides steps, batch, lr: the
+    split of the checkpoint's suite) with `strategy` (fdp_lite.adapt.STRATEGIES), on `demos`
+    demonstrations per task; sizes and learning rate from the suite's adaptation budget
+    (ADAPT_BUDGET, METAWORLD_ADAPT_BUDGET) row `budget` (`settings` overrides steps, batch, lr: the
     tuning study's rows). The normalizer stays the pretrained one (the frozen parts were trained in
     its units). Writes the adapted checkpoint and `<out>.log.json`; returns the log."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
     if isinstance(demos, bool) or not isinstance(demos, int) or demos < 1:
         raise ValueError(f"demos: got {demos!r}, expected an integer >= 1")
-    b = {**row(ADAPT_BUDGET, budget), **(settings or {})}
     unknown = set(settings or {}) - {"steps", "batch", "lr"}
     if unknown:
         raise ValueError(f"settings: got {sorted(unknown)}, expected keys among steps, batch, lr")
     policy = load_checkpoint(checkpoint)
-    pretrained_on = _check_pretrained(policy, checkpoint)
+    pretrained_on, suite = _check_pretrained(policy, checkpoint)
+    b = {**row(SUITES[suite]["adapt_budget"], budget), **(settings or {})}
+    names, _, task_suite = _tasks(suite_tasks(suite, "adapt") if tasks is None else tasks)
+    if task_suite != suite:
+        raise ValueError(f"checkpoint {checkpoint}: got a policy trained on the {suite} suite "
+                         f"({', '.join(pretrained_on)}), expected one trained on the {task_suite} suite, the suite "
+                         f"of the tasks {names}")
     if strategy == "new_module" and policy.kind not in ("fdp", "sdp", "mode"):
         raise ValueError(f"strategy: got 'new_module' for a {policy.kind!r} checkpoint, expected an FDP, SDP or "
                          f"MoDE checkpoint (a {policy.kind!r} policy has no components or experts to add to)")
     if strategy != "new_module":
         trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
-    names, _ = _tasks(task_names("adapt") if tasks is None else tasks)
     c = policy.config
-    settle = policy.extra.get("recipe", {}).get("settle", ARM_RECIPE["settle"])
+    settle = policy.extra.get("recipe", {}).get("settle", SUITES[suite]["recipe"]["settle"])
     train_demos, val_demos = split_episodes(concat([load_demos(p) for p in demo_paths(names, demos, None, progress,
                                                                                           settle)]))
     data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
@@ -262,7 +313,7 @@ def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=
     for p in params:
         p.requires_grad_(True)
     out = Path(out) if out else build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt"
-    log = {"tasks": names, "pretrain_tasks": pretrained_on, "adapted_from": repo_relative(checkpoint),
+    log = {"suite": suite, "tasks": names, "pretrain_tasks": pretrained_on, "adapted_from": repo_relative(checkpoint),
            "policy": policy.kind, "strategy": strategy, "copied_component": source, "budget": budget, "seed": seed,
            "params": policy.num_params(), "trainable_params": sum(p.numel() for p in params),
            "recipe": policy.extra.get("recipe"), "demos_per_task": demos, "config": c.to_dict(),
@@ -270,24 +321,32 @@ def adapt_arm(checkpoint, strategy, tasks=None, demos=10, budget="course", seed=
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
            "steps": b["steps"], "batch": b["batch"], "lr": b["lr"], "val_mse": []}
     return _fit_and_save(policy.train(), data, val_demos, b, log, out, seed, progress, f"adapt {strategy}", True,
-                         extra_keys=("tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed",
+                         extra_keys=("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed",
                                      "train_seconds", "steps", "batch", "lr", "recipe", "demos_per_task",
                                      "trainable_params", "copied_component", "train_mode"), params=params,
                          mode=mode)
 
 
 def _check_pretrained(policy, path):
-    """The pretraining tasks of a multitask checkpoint, or a ValueError saying why it is not one."""
+    """(the pretraining tasks, the suite) of a multitask checkpoint, or a ValueError saying why it is
+    not one."""
     trained_on = list(policy.extra.get("tasks") or [])
-    if len(trained_on) < 2 or any(TASKS.get(t) is None or TASKS[t].split != "pretrain" for t in trained_on):
+    known = [t for t in trained_on if t in TASKS or t in METAWORLD_TASKS]
+    suites = {suite_of(t) for t in known}
+    if len(trained_on) < 2 or len(known) < len(trained_on) or len(suites) != 1 \
+            or any(split_of(t) != "pretrain" for t in known):
         raise ValueError(f"checkpoint {path}: got a policy trained on {trained_on or 'unknown tasks'}, expected a "
-                         f"pretrained multitask policy (trained on two or more pretraining tasks: "
-                         f"{', '.join(task_names('pretrain'))})")
+                         f"pretrained multitask policy (trained on two or more pretraining tasks of one suite: arm "
+                         f"{', '.join(suite_tasks('arm', 'pretrain'))}; MetaWorld "
+                         f"{', '.join(suite_tasks('metaworld', 'pretrain'))})")
+    suite = suites.pop()
     c = policy.config
-    if c.obs_dim != OBS_DIM or c.action_dim != ACTION_SPACES[c.action_space]:
-        raise ValueError(f"checkpoint {path}: got obs_dim {c.obs_dim}, action_dim {c.action_dim}, expected the arm "
-                         f"tasks' layout: obs_dim {OBS_DIM}, action_dim {ACTION_SPACES[c.action_space]}")
-    return trained_on
+    want = ((OBS_DIM, ACTION_SPACES.get(c.action_space)) if suite == "arm"
+            else (metaworld_suite.OBS_DIM, metaworld_suite.ACTION_DIM))
+    if (c.obs_dim, c.action_dim) != want:
+        raise ValueError(f"checkpoint {path}: got obs_dim {c.obs_dim}, action_dim {c.action_dim}, expected the {suite} "
+                         f"tasks' layout: obs_dim {want[0]}, action_dim {want[1]}")
+    return trained_on, suite
 
 
 # -- reproduce: resumable runs of (policy, seed) jobs, two at a time on a 2-core machine ---------------
@@ -334,8 +393,9 @@ def _checkpoint_matches(path, kind, seed, recipe, budget, tasks):
         policy = load_checkpoint(path, kind=kind)
     except ValueError:
         return False
-    b = {**ARM_BUDGET[budget], **{k: v for k, v in recipe.items() if k in BUDGET_KEYS}}
-    want_recipe = {**ARM_RECIPE, **{k: v for k, v in recipe.items()
+    suite = SUITES[suite_of(tasks[0])]
+    b = {**suite["budget"][budget], **{k: v for k, v in recipe.items() if k in BUDGET_KEYS}}
+    want_recipe = {**suite["recipe"], **{k: v for k, v in recipe.items()
                                     if k not in BUDGET_KEYS + ("width", "components", "train_mode")}}
     e = policy.extra
     stored = {**RECIPE_BEFORE_KEYS, **e.get("recipe", {})}  # checkpoints from before a knob existed had its default
@@ -375,8 +435,8 @@ def run_jobs(jobs, table, out, done_key, on_result, jobs_at_once=2, progress=Tru
         return
     start = time.perf_counter()
     if needed is None:
-        needed = {(task, {**ARM_BUDGET[a[2]], **a[4]}["demos"], {**ARM_RECIPE, **a[4]}["settle"])
-                  for a in jobs.values() for task in a[5]}
+        needed = {(task, {**SUITES[suite_of(task)]["budget"][a[2]], **a[4]}["demos"],
+                   {**SUITES[suite_of(task)]["recipe"], **a[4]}["settle"]) for a in jobs.values() for task in a[5]}
     with ProcessPoolExecutor(max_workers=min(jobs_at_once, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
         missing = [n for n in sorted(needed) if not demo_file(*n).exists()]
         for task, episodes in pool.map(_collect_job, missing):
@@ -408,27 +468,30 @@ def machine_info():
             "torch": torch.__version__, "platform": platform.platform()}
 
 
-def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", "fdp", "sdp", "mode"),
-                            jobs_at_once=2, progress=True, command=None):
-    """Train each policy on the 4 pretraining tasks for each seed, evaluate each on every task with
-    the batched evaluator (eval seeds EVAL_SEED + 1000 * seed ..), and write the table after every
-    (policy, seed). Resumable: pairs already in the table whose checkpoint exists and matches are
-    skipped (and named)."""
+def reproduce_multitask(budget="course", seeds=3, out=None, policies=("dp", "fdp", "sdp", "mode"),
+                        jobs_at_once=2, progress=True, command=None, suite="arm"):
+    """`reproduce arm-multitask` / `metaworld-multitask`: train each policy on the suite's pretraining
+    tasks for each seed, evaluate each on every task with the batched evaluator (eval seeds
+    EVAL_SEED + 1000 * seed ..), and write the table after every (policy, seed). Resumable: pairs
+    already in the table whose checkpoint exists and matches are skipped (and named)."""
     budget = check_budget(budget)
-    b = ARM_BUDGET[budget]
+    if suite not in SUITES:
+        raise ValueError(f"suite: got {suite!r}, expected one of {', '.join(SUITES)}")
+    s = SUITES[suite]
+    b = s["budget"][budget]
     if not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 1")
-    tasks = task_names("pretrain")
-    out = Path(out) if out else build_dir("results") / "arm_multitask.json"
-    ckpt_dir = checkpoint_dir(out)
-    table = load_table(out, "arm-multitask", budget) or {}
+    tasks = suite_tasks(suite, "pretrain")
+    experiment = f"{suite}-multitask"
+    out = Path(out) if out else build_dir("results") / f"{suite}_multitask.json"
+    ckpt_dir = checkpoint_dir(out, experiment)
+    table = load_table(out, experiment, budget) or {}
     old = table.get("policies", {})
-    table.update({"experiment_id": "arm-multitask",
-                  "experiment": "arm-multitask: one policy for the 4 pretraining arm tasks, no task id",
-                  "command": command or (f"python -m fdp_lite reproduce arm-multitask --budget {budget} "
+    table.update({"experiment_id": experiment, "experiment": f"{experiment}: {s['multitask']}",
+                  "command": command or (f"python -m fdp_lite reproduce {experiment} --budget {budget} "
                                          f"--seeds {seeds} --out {out}"),
-                  "budget": budget, "budget_settings": b, "policy_settings": ARM_POLICY, "recipe": ARM_RECIPE,
-                  "recipe_reason": ARM_RECIPE_REASON, "tasks": tasks,
+                  "budget": budget, "budget_settings": b, "policy_settings": ARM_POLICY, "recipe": s["recipe"],
+                  "recipe_reason": s["reason"], "tasks": tasks,
                   "eval_seeds": f"env seeds {EVAL_SEED} + 1000 * seed .. + {b['eval_episodes'] - 1} per task",
                   "machine": machine_info(), "seeds_requested": seeds, "policies": {}})
     table["wall_seconds_before"] = table.get("wall_seconds", 0.0)
@@ -468,19 +531,21 @@ def reproduce_arm_multitask(budget="course", seeds=3, out=None, policies=("dp", 
     return table
 
 
-def checkpoint_dir(out):
-    """Where `reproduce arm-multitask` keeps the checkpoints of the table it writes to `out`:
-    <root>/checkpoints/arm_multitask/ for a table in <root>/results/, else the table's folder."""
+def checkpoint_dir(out, experiment="arm-multitask"):
+    """Where `reproduce <experiment>` keeps the checkpoints of the table it writes to `out`:
+    <root>/checkpoints/<experiment, with _>/ for a table in <root>/results/, else the table's folder."""
     out = Path(out)
-    return out.parent.parent / "checkpoints" / "arm_multitask" if out.parent.name == "results" else out.parent
+    return (out.parent.parent / "checkpoints" / experiment.replace("-", "_") if out.parent.name == "results"
+            else out.parent)
 
 
 def results_checkpoint(results_file, kind, seed=0):
-    """The checkpoint of (kind, seed) of an arm-multitask results file: the one its row names
-    (a repository-relative path), else the one in its `checkpoint_dir`; None when neither exists."""
+    """The checkpoint of (kind, seed) of a multitask results file (arm or MetaWorld): the one its row
+    names (a repository-relative path), else the one in its `checkpoint_dir`; None when neither exists."""
     table = json.loads(Path(results_file).read_text())
     rows = [r for r in table["policies"].get(kind, {}).get("per_seed", []) if r["seed"] == seed]
-    candidates = [REPO / r["checkpoint"] for r in rows[:1]] + [checkpoint_dir(results_file) / f"{kind}_s{seed}.pt"]
+    home = checkpoint_dir(results_file, table.get("experiment_id", "arm-multitask"))
+    candidates = [REPO / r["checkpoint"] for r in rows[:1]] + [home / f"{kind}_s{seed}.pt"]
     return next((p for p in candidates if p.exists()), None)
 
 
@@ -542,21 +607,37 @@ RECIPE_STUDY = {
 }
 
 
-def reproduce_arm_recipe(budget="course", out=None, jobs_at_once=2, progress=True, command=None):
-    """The recipe study (RECIPE_STUDY): per row, validation MSE on held-out demonstrations,
-    success on validation seeds, train seconds. Resumable like `reproduce arm-multitask`."""
+# MetaWorld's check of the arm recipe (`reproduce metaworld-recipe`): the course budget as the base,
+# and whether more demonstrations or fewer steps change validation success (DP, as the arm study).
+METAWORLD_RECIPE_STUDY = {
+    "policy": "dp",
+    "base": {**METAWORLD_RECIPE, **{k: METAWORLD_BUDGET["course"][k] for k in BUDGET_KEYS}},
+    "rows": {"base": {}, "100 demos per task": dict(demos=100)},
+    "eval_only": {},
+    "episodes": 20,
+}
+RECIPE_STUDIES = {"arm": RECIPE_STUDY, "metaworld": METAWORLD_RECIPE_STUDY}
+RECIPE_EXPERIMENTS = {"arm": "which representation and training settings make the arm policies learn",
+                      "metaworld": "whether the arm recipe, more demonstrations or fewer steps suit MetaWorld"}
+
+
+def reproduce_recipe(budget="course", out=None, jobs_at_once=2, progress=True, command=None, suite="arm"):
+    """The recipe study of a suite (RECIPE_STUDIES): per row, validation MSE on held-out
+    demonstrations, success on validation seeds, train seconds. Resumable like `reproduce
+    arm-multitask`."""
     budget = check_budget(budget)
-    study = RECIPE_STUDY
-    tasks = task_names("pretrain")
-    out = Path(out) if out else build_dir("results") / "arm_recipe.json"
-    ckpt_dir = build_dir("checkpoints", "arm_recipe")  # the study's models stay local: only its table is committed
+    study = RECIPE_STUDIES[suite]
+    tasks = suite_tasks(suite, "pretrain")
+    experiment = f"{suite}-recipe"
+    out = Path(out) if out else build_dir("results") / f"{suite}_recipe.json"
+    ckpt_dir = build_dir("checkpoints", f"{suite}_recipe")  # the study's models stay local: only its table is committed
     episodes = study["episodes"] if budget != "fast" else 2
     scale = {} if budget != "fast" else dict(demos=3, steps=20)
-    table = load_table(out, "arm-recipe", budget) or {}
+    table = load_table(out, experiment, budget) or {}
     old = table.get("rows", {})
-    table.update({"experiment_id": "arm-recipe",
-                  "experiment": "arm-recipe: which representation and training settings make the arm policies learn",
-                  "command": command or f"python -m fdp_lite reproduce arm-recipe --budget {budget} --out {out}",
+    table.update({"experiment_id": experiment,
+                  "experiment": f"{experiment}: {RECIPE_EXPERIMENTS[suite]}",
+                  "command": command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --out {out}",
                   "budget": budget, "policy": study["policy"], "base": {**study["base"], **scale},
                   "policy_settings": ARM_POLICY, "tasks": tasks,
                   "validation": f"{episodes} episodes per task on env seeds {VAL_SEED}.. (never the evaluation "

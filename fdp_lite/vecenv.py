@@ -147,12 +147,11 @@ def _start_without_main(process):
 class VecEnv:
     """n environments of `task` in `workers` spawn processes (see the module docstring)."""
 
-    def __init__(self, task, n, action_space="joint", workers=None):
-        from .envs import ACTION_SPACES, check_suite_task
+    def __init__(self, task, n, action_space=None, workers=None):
+        from .envs import check_action_space, check_suite_task
 
         self.task = check_suite_task(task)
-        if action_space not in ACTION_SPACES:
-            raise ValueError(f"action_space: got {action_space!r}, expected one of {sorted(ACTION_SPACES)}")
+        action_space = check_action_space(task, action_space)
         if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
             raise ValueError(f"n: got {n!r}, expected an integer >= 1")
         self.action_space, self.n = action_space, int(n)
@@ -297,11 +296,13 @@ _POOLS = {}  # (task, action_space, workers) -> VecEnv, the most recently used l
 MAX_POOLS = 2  # VecEnvs kept at once (each worker holds ~250 MB): the least recently used one is closed
 
 
-def vector_env(task, n, action_space="joint", workers=None):
+def vector_env(task, n, action_space=None, workers=None):
     """A VecEnv of at least n environments of `task` in `workers` processes, built once per process
     and reused (every episode starts with reset(seed), which sets the whole state): an evaluation of
     k episodes uses its first k. At most MAX_POOLS are kept."""
-    key = (task, action_space, check_workers(workers, n))
+    from .envs import check_action_space
+
+    key = (task, check_action_space(task, action_space), check_workers(workers, n))
     vec = _POOLS.pop(key, None)
     if vec is not None and (vec._pid != os.getpid() or vec.closed or vec.n < n):
         if vec._pid == os.getpid():

@@ -86,11 +86,11 @@ def test_reproduce_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
     import sys
     import time
 
-    from fdp_lite.experiments import reproduce_arm_multitask
+    from fdp_lite.experiments import reproduce_multitask
 
     out = tmp_path / "results" / "table.json"
     env = {**os.environ, "FDP_BUILD_DIR": str(tmp_path / "build")}
-    code = (f"from fdp_lite.experiments import reproduce_arm_multitask as r; "
+    code = (f"from fdp_lite.experiments import reproduce_multitask as r; "
             f"r('fast', 1, {str(out)!r}, policies=('dp', 'fdp'), jobs_at_once=1, progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True)
     first = None
@@ -112,7 +112,7 @@ def test_reproduce_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
     assert sum(len(p["per_seed"]) for p in table["policies"].values()) < 2
 
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
-    done = reproduce_arm_multitask("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
+    done = reproduce_multitask("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
     printed = capsys.readouterr().out
     kind = [k for k, p in table["policies"].items() if p["per_seed"]][0]
     assert f"{kind} seed {first['seed']}" in printed.splitlines()[0] and "skipping" in printed
@@ -123,7 +123,7 @@ def test_reproduce_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
     other = "fdp" if kind == "dp" else "dp"
     ckpt = tmp_path / "checkpoints" / "arm_multitask" / f"{other}_s0.pt"
     ckpt.write_bytes(ckpt.read_bytes()[:100])
-    reproduce_arm_multitask("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
+    reproduce_multitask("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
     assert f"skipping 1 (policy, seed) pairs already done: {kind} seed 0; 1 to run" in capsys.readouterr().out
 
 
@@ -136,9 +136,9 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
         "policy": "dp", "base": dict(experiments.RECIPE_STUDY["base"]), "rows": {"base": {}},
         "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm")}, "episodes": 2})
     out = tmp_path / "recipe.json"
-    first = experiments.reproduce_arm_recipe("fast", out, jobs_at_once=1, progress=False)
+    first = experiments.reproduce_recipe("fast", out, jobs_at_once=1, progress=False)
     assert set(first["rows"]) == {"base", "DDPM-100 sampler"}
     assert first["rows"]["DDPM-100 sampler"]["eval_only_of"] == "base"
-    again = experiments.reproduce_arm_recipe("fast", out, jobs_at_once=1)
+    again = experiments.reproduce_recipe("fast", out, jobs_at_once=1)
     assert "skipping 1 rows already done: base; 0 to run" in capsys.readouterr().out
     assert again["rows"] == first["rows"]

@@ -61,7 +61,7 @@ def test_the_batched_evaluator_runs_metaworld_tasks_in_and_out_of_process():
     assert expert["successes"] == 3 and expert["ci95"][1] == 1.0
     torch.manual_seed(0)
     policy = make_policy("dp", PolicyConfig(obs_dim=mw.OBS_DIM, action_dim=mw.ACTION_DIM, width=32, depth=1,
-                                            num_inference_steps=2))
+                                            num_inference_steps=2, action_space="delta"))
     one, two = (evaluate(policy, "door-close", 2, seed=0, progress=False, workers=w) for w in (1, 2))
     assert two["workers"] == 2 and one["episode_lengths"] == two["episode_lengths"]
     assert one["success"] == two["success"]
@@ -72,8 +72,18 @@ def test_a_policy_of_the_other_suite_is_refused():
     from fdp_lite.policies import PolicyConfig, make_policy
 
     arm_sized = make_policy("dp", PolicyConfig(obs_dim=55, action_dim=7, width=16, depth=1))
+    for workers in (1, 2):
+        with pytest.raises(ValueError, match=r"'joint' action space, expected one of delta for task 'hammer' \(of "
+                                             r"the metaworld suite; a policy trained on another suite cannot run it"):
+            evaluate(arm_sized, "hammer", 2, progress=False, workers=workers)
+    metaworld_sized = make_policy("dp", PolicyConfig(obs_dim=39, action_dim=4, width=16, depth=1,
+                                                     action_space="delta"))
+    with pytest.raises(ValueError, match=r"'delta' action space, expected one of joint, ee for task 'cube-red' "
+                                         r"\(of the arm suite"):
+        evaluate(metaworld_sized, "cube-red", 1, progress=False)
+    mislabelled = make_policy("dp", PolicyConfig(obs_dim=55, action_dim=7, width=16, depth=1, action_space="delta"))
     with pytest.raises(ValueError, match=r"expected obs_dim 39, action_dim 4 for task 'hammer' \(of the metaworld"):
-        evaluate(arm_sized, "hammer", 1, progress=False, workers=1)
+        evaluate(mislabelled, "hammer", 1, progress=False, workers=1)
     with pytest.raises(ValueError, match=r"task: got 'hamer', expected an arm task .* or a MetaWorld task"):
         evaluate("expert", "hamer", 1, progress=False)
 

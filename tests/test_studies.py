@@ -11,7 +11,7 @@ from fdp_lite.envs import PHASES, make_env, make_expert
 def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adapt_study, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
     out = tmp_path / "adapt.json"
-    table = adapt_study.reproduce_arm_adaptation("fast", seeds=1, out=out)
+    table = adapt_study.reproduce_adaptation("fast", seeds=1, out=out)
     assert set(table["rows"]) == {"dp/full/3", "fdp/new_module/3"} and set(table["pretrained"]) == {"dp"}
     full, new = table["rows"]["dp/full/3"], table["rows"]["fdp/new_module/3"]
     assert new["trainable_params"] < new["params"] and full["trainable_params"] == full["params"]
@@ -21,7 +21,7 @@ def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, cap
                    for v in [*r["new_tasks"].values(), *r["old_tasks"].values()])
     assert json.loads(out.read_text())["rows"] == table["rows"]
     capsys.readouterr()
-    again = adapt_study.reproduce_arm_adaptation("fast", seeds=1, out=out)
+    again = adapt_study.reproduce_adaptation("fast", seeds=1, out=out)
     assert "0 jobs to run" in capsys.readouterr().out and again["rows"] == table["rows"]
 
 

@@ -92,11 +92,17 @@ class Demos:
         return self.episode_ends - self.episode_starts
 
     def actions(self, action_space="joint"):
-        """The actions (T, Da) in one action space: "joint" (`action`) or "ee" (`ee_action`)."""
-        if action_space == "joint":
+        """The actions (T, Da) in one action space: arm "joint" (`action`) or "ee" (`ee_action`), or
+        MetaWorld's "delta" (`action`: hand position change + gripper)."""
+        metaworld = self.metadata.get("suite") == "metaworld"
+        if action_space in ("joint", "delta") and (action_space == "delta") == metaworld:
             return self.action
+        if action_space in ("joint", "delta"):
+            suite, want = ("MetaWorld", "delta") if metaworld else ("arm", "joint or ee")
+            raise ValueError(f"action_space: got {action_space!r} for {self.path or 'these demos'}, of the {suite} "
+                             f"suite: expected {want}")
         if action_space != "ee":
-            raise ValueError(f"action_space: got {action_space!r}, expected 'joint' or 'ee'")
+            raise ValueError(f"action_space: got {action_space!r}, expected 'joint', 'ee' or 'delta'")
         if not np.isfinite(self.ee_action).all():
             raise ValueError(f"action_space: got 'ee', but {self.path or 'these demos'} hold no end-effector "
                              f"actions (collected before they were recorded): collect them again")

@@ -4,7 +4,7 @@ from dataclasses import asdict, dataclass, fields
 NETS = ("mlp", "unet")
 ROUTER_MODES = ("softmax", "raw", "affine")
 PREDICTIONS = ("epsilon", "sample")
-ACTION_SPACES = ("joint", "ee")
+ACTION_SPACES = ("joint", "ee", "delta")  # arm joint / end-effector targets; MetaWorld hand moves
 
 
 @dataclass
@@ -22,7 +22,7 @@ class PolicyConfig:
     kernel: int = 5
     step_dim: int = 64
     # actions and observations
-    action_space: str = "joint"  # how an arm env reads the actions: "joint" targets or "ee" targets (2D tasks: ignored)
+    action_space: str = "joint"  # how the env reads them: arm "joint" / "ee" targets, MetaWorld "delta" (2D: ignored)
     action_relative_to: tuple = ()  # per action dim, the obs dim it is relative to (-1: absolute); () = all absolute
     binary_action_dims: tuple = ()  # action dims snapped to -1 / +1 when sampled (e.g. the gripper command)
     obs_indices: tuple = ()  # obs dims the denoisers see; () = all of them
