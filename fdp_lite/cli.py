@@ -94,7 +94,7 @@ def build_parser():
     add_threads(p)
     p = sub.add_parser("tasks", help="list the arm tasks with their split and sizes")
     p.add_argument("--json", action="store_true")
-    p = sub.add_parser("collect", help="record scripted-expert demonstrations of one task")
+    p = sub.add_parser("collect", help="record scripted-expert demonstrations of one task (arm or MetaWorld)")
     p.add_argument("--task", required=True)
     p.add_argument("--episodes", type=at_least(1), required=True)
     p.add_argument("--seed", type=at_least(0), default=0)
@@ -237,9 +237,15 @@ def tasks_command(args):
 def collect_command(args):
     """Record expert demonstrations of one task into a .npz file."""
     from .data.collection import collect  # dm_control
+    from .envs import metaworld_suite, suite_of
 
     try:
-        summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
+        if suite_of(args.task) == "metaworld":
+            summary = metaworld_suite.collect_metaworld(args.task, args.episodes, args.seed, args.out,
+                                                        progress=not args.json)
+            summary["modes"] = {0: summary["successes"]}
+        else:
+            summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
     except RuntimeError as e:  # the expert never succeeded: nothing written
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -294,10 +300,10 @@ def render_command(args):
 
 def render_expert(args):
     """One scripted-expert episode as a meshcat page."""
-    from .envs import check_task  # dm_control
+    from .envs import check_suite_task  # dm_control
     from .viz.replay import check_out, record_expert, replay_html  # meshcat, mujoco
 
-    check_task(args.task)
+    check_suite_task(args.task)
     out = check_out(args.out, "--out")
     rec = record_expert(args.task, args.seed)
     page = replay_html(rec, out)
@@ -310,11 +316,11 @@ def render_expert(args):
 def render_components(args):
     """The two pages of viz.components.components_html, and each rollout's success."""
     from .checkpoint import load_checkpoint  # torch
-    from .envs import check_task  # dm_control
+    from .envs import check_suite_task  # dm_control
     from .viz.components import components_html  # meshcat, mujoco
     from .viz.replay import check_out
 
-    check_task(args.task)
+    check_suite_task(args.task)
     out = check_out(args.out, "--out")
     try:
         policy = load_checkpoint(args.checkpoint)

@@ -77,7 +77,7 @@ class MetaWorldEnv:
     """One MetaWorld v3 task with the evaluator's interface: reset(seed) -> obs, step(action) ->
     (obs, success, done, info), `t`, `obs_dim`, `action_dim`, `max_steps`."""
 
-    obs_dim, action_dim, max_steps, action_space = OBS_DIM, ACTION_DIM, MAX_STEPS, "delta-xyz"
+    obs_dim, action_dim, max_steps, action_space, suite = OBS_DIM, ACTION_DIM, MAX_STEPS, "delta", "metaworld"
 
     def __init__(self, name):
         self.name = check_metaworld_task(name)
@@ -111,6 +111,31 @@ class MetaWorldEnv:
     def ee_pos(self):
         """The hand's position (3,), from the observation."""
         return self.obs[:3].copy()
+
+    def observation(self):
+        """The current observation (39,), as reset / step returned it."""
+        return self.obs.copy()
+
+    def hand_path(self, chunk):
+        """(H, 3): where a chunk of actions (H, 4) moves the hand: MetaWorld adds action[:3] times
+        its action_scale (1 cm) to the hand's mocap target each step, and the hand follows it."""
+        moves = np.clip(np.asarray(chunk, float)[:, :3], -1.0, 1.0) * self._env.action_scale
+        return self.ee_pos()[None].astype(float) + np.cumsum(moves, axis=0)
+
+    @property
+    def model(self):
+        """The MuJoCo model (mujoco.MjModel), for drawing the scene (fdp_lite.viz)."""
+        return self._env.model
+
+    @property
+    def data(self):
+        """The MuJoCo state (mujoco.MjData)."""
+        return self._env.data
+
+    @property
+    def control_dt(self):
+        """Seconds of simulated time per step (MetaWorld's frame skip x the physics time step)."""
+        return float(self._env.dt)
 
 
 class MetaWorldExpert:

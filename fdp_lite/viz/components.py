@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 # every function here works on an arm env, so fdp_lite.envs (dm_control) is imported at once
-from ..envs import check_task, make_env
+from ..envs import check_suite_task, make_suite_env
 from .replay import check_out, check_seed, record_policy, record_rollout, replay_html
 
 ALL_LABEL = "all (composed)"
@@ -83,7 +83,7 @@ def component_rollouts(policy, task, seed=0, max_steps=None):
     every rollout). Stops at done or after `max_steps` control steps (default: the env's
     max_steps). Returns label -> Recording (qpos per control step, hand path, success).
     """
-    env = make_env(task, action_space=policy.config.action_space)  # one env for every rollout
+    env = make_suite_env(task, policy.config.action_space)  # one env for every rollout
     return {label: record_policy(policy, task, seed, options=_options(i, label), max_steps=max_steps, env=env)
             for i, label in enumerate(component_labels(policy))}
 
@@ -98,12 +98,12 @@ def components_html(policy, task, seed=0, out="build/components.html", max_steps
     steps (label -> control steps), recordings (label -> Recording), files ([<out>, rollouts page]).
     """
     labels = component_labels(policy)
-    check_task(task)
+    check_suite_task(task)
     seed = check_seed(seed)
     out = check_out(out)
     rollouts_out = check_out(out.with_name(f"{out.stem}_rollouts.html"))
 
-    env = make_env(task, seed=seed, action_space=policy.config.action_space)
+    env = make_suite_env(task, policy.config.action_space)
     env.reset(seed=seed)
     chunks = component_chunks(policy, env, seed)
     paths = component_paths(policy, env, chunks)

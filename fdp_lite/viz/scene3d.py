@@ -190,12 +190,15 @@ def animate(vis, frames, fps=30, play=True, repetitions=1):
     return anim
 
 
-def set_camera(vis, position):
-    """Put meshcat's default camera at `position` (world frame, z up), looking at the origin
-    (the page's orbit controls turn about the origin)."""
-    x, y, z = _floats(position, "position", 3)
+def set_camera(vis, position, target=(0.0, 0.0, 0.0)):
+    """Put meshcat's default camera at `position` (world frame, z up), looking at `target` (the
+    page's orbit controls turn about it): the camera rig is moved to `target`, the camera placed
+    at `position - target` in it."""
+    target = np.asarray(_floats(target, "target", 3))
+    x, y, z = np.asarray(_floats(position, "position", 3)) - target
+    vis["/Cameras/default"].set_transform(_translation(target))
     # the camera object sits in a y-up frame ("rotated"): world (x, y, z) -> (x, z, -y)
-    vis["/Cameras/default/rotated/<object>"].set_property("position", [x, z, -y])
+    vis["/Cameras/default/rotated/<object>"].set_property("position", [float(x), float(z), float(-y)])
 
 
 def export_html(vis, name):
