@@ -132,7 +132,7 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
     from fdp_lite import experiments
 
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
-    monkeypatch.setattr(experiments, "RECIPE_STUDY", {
+    monkeypatch.setitem(experiments.RECIPE_STUDIES, "arm", {
         "policy": "dp", "base": dict(experiments.RECIPE_STUDY["base"]), "rows": {"base": {}},
         "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm")}, "episodes": 2})
     out = tmp_path / "recipe.json"

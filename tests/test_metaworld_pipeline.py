@@ -76,8 +76,8 @@ def test_reproduce_metaworld_multitask_writes_per_task_intervals(tmp_path, monke
         "metaworld", "pretrain"))
     row = table["policies"]["fdp"]
     assert set(row["tasks"]) == set(saved["tasks"]) and all(len(v["ci95_pooled"]) == 2 for v in row["tasks"].values())
-    assert (tmp_path / "checkpoints" / "metaworld_multitask" / "fdp_s0.pt").exists()
-    assert experiments.results_checkpoint(out, "fdp", 0) == tmp_path / "checkpoints" / "metaworld_multitask" / "fdp_s0.pt"
+    home = tmp_path / "checkpoints" / "metaworld_multitask" / "fdp_s0.pt"
+    assert home.exists() and experiments.results_checkpoint(out, "fdp", 0) == home
 
 
 def test_reproduce_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
