@@ -120,7 +120,7 @@ class MetaWorldEnv:
         """(H, 3): where a chunk of actions (H, 4) moves the hand: MetaWorld adds action[:3] times
         its action_scale (1 cm) to the hand's mocap target each step, and the hand follows it."""
         moves = np.clip(np.asarray(chunk, float)[:, :3], -1.0, 1.0) * self._env.action_scale
-        return self.ee_pos()[None].astype(float) + np.cumsum(moves, axis=0)
+        return self.ee_pos().astype(float)[None] + np.cumsum(moves, axis=0)
 
     @property
     def model(self):

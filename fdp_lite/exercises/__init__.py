@@ -2,5 +2,5 @@
 learner's function against the library's reference on random inputs and raises an
 AssertionError with a hint when they disagree.
 """
-from . import data, ddpm, fdp, multitask, poe, policy, tools, upcycling  # noqa: F401
+from . import data, ddpm, fdp, metaworld, multitask, poe, policy, tools, upcycling  # noqa: F401
 from ._check import ExerciseError, passed  # noqa: F401
