@@ -60,8 +60,9 @@ def check_hand_path(fn, env=None, seed=0):
         want = solutions.hand_path(hand, chunk, scale)
         if env is not None and j == len(cases) - 1:
             want = env.hand_path(chunk)
-        expect(got.shape == want.shape, name, f"for {what}: got shape {got.shape}, expected {want.shape}: one "
-                                              f"point (x, y, z) per action (the gripper command does not move the hand)")
+        expect(got.shape == want.shape, name,
+               f"for {what}: got shape {got.shape}, expected {want.shape}: one point (x, y, z) per action (the "
+               f"gripper command does not move the hand)")
         if np.abs(got - want).max() > TOL:
             hint = next((h for kind, h in HINTS.items() if np.allclose(_variant(hand, chunk, scale, kind), got)),
                         "row k = hand + the sum of the clipped, scaled moves of actions 0..k")
