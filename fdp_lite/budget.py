@@ -33,7 +33,7 @@ ARM_BUDGET = {
 # and batch as the arm course row (why: beside METAWORLD_RECIPE in fdp_lite.experiments). The paper
 # does not print its training length; the full row trains 4x longer at twice the batch, for a GPU.
 METAWORLD_BUDGET = {
-    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=3, val_points=2),
+    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=1, val_points=2),  # an untrained policy runs 500 steps
     "course": dict(demos=25, steps=12000, batch=128, eval_episodes=40, val_points=16),
     "full": dict(demos=25, steps=50000, batch=256, eval_episodes=40, val_points=25),
 }
