@@ -1,4 +1,6 @@
-"""The adaptation study on the arm tasks (the paper's Tables III/IV on another benchmark).
+"""The adaptation study on the arm tasks (the paper's Tables III/IV on another benchmark) and on
+MetaWorld (Table VI: `reproduce metaworld-adaptation`, the same code with the suite's tasks,
+demonstrations and episode counts: DEMOS, EPISODES, OLD_EPISODES).
 
 `reproduce arm-adaptation`: each pretrained multitask checkpoint of `reproduce arm-multitask`
 (DP, SDP, MoDE, FDP; one per seed) is adapted to the two held-out tasks with each strategy it can
