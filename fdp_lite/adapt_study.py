@@ -16,13 +16,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .budget import ADAPT_BUDGET, row
 from .budget import check as check_budget
+from .budget import row
 from .checkpoint import load_checkpoint
-from .envs import suite_tasks, task_names
+from .envs import suite_tasks
 from .evaluate import wilson_interval
 from .experiments import (
-    ARM_RECIPE,
     EVAL_SEED,
     SUITES,
     VAL_SEED,
@@ -43,7 +42,6 @@ DEMOS = {"arm": {"fast": (3,), "course": (10, 50), "full": (10, 50)},
          "metaworld": {"fast": (3,), "course": (10,), "full": (10,)}}
 EPISODES = {"arm": {"fast": 3, "course": 40, "full": 100}, "metaworld": {"fast": 3, "course": 60, "full": 60}}
 OLD_EPISODES = {"arm": EPISODES["arm"], "metaworld": {"fast": 2, "course": 20, "full": 40}}
-PRETRAINED = "data/results/arm_multitask.json"
 # the tuning study: one shared (steps, lr) for every strategy, chosen on validation seeds
 TUNING = {"strategies": (("fdp", "new_module"), ("fdp", "full"), ("dp", "full")),
           "settings": [dict(steps=s, lr=lr) for s in (1000, 3000) for lr in (1e-4, 1e-3)],
@@ -202,24 +200,28 @@ def reproduce_adaptation(budget="course", seeds=3, out=None, pretrained=None, jo
     return _run(table, out, jobs, entries_of, progress, jobs_at_once, SUITES[suite]["recipe"]["settle"])
 
 
-def reproduce_arm_adapt_tuning(budget="course", out=None, pretrained=None, jobs_at_once=2, progress=True,
-                               command=None):
-    """Steps x learning rate for adaptation, scored on validation seeds (VAL_SEED ..) with seed 0's
-    pretrained checkpoints and 10 demonstrations per new task; `choice` is the setting with the
-    best validation success on the new tasks, averaged over the strategies."""
+def reproduce_adapt_tuning(budget="course", out=None, pretrained=None, jobs_at_once=2, progress=True,
+                           command=None, suite="arm"):
+    """`reproduce arm-adapt-tuning` / `metaworld-adapt-tuning`: steps x learning rate for adaptation,
+    scored on validation seeds (VAL_SEED ..) with seed 0's pretrained checkpoints of the suite's
+    multitask table and 10 demonstrations per new task; `choice` is the setting with the best
+    validation success on the new tasks, averaged over the strategies."""
     budget = check_budget(budget)
-    pretrained = Path(pretrained) if pretrained else REPO / PRETRAINED
-    out = Path(out) if out else build_dir("results") / "arm_adapt_tuning.json"
+    if suite not in SUITES:
+        raise ValueError(f"suite: got {suite!r}, expected one of {', '.join(SUITES)}")
+    pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite}_multitask.json"
+    experiment = f"{suite}-adapt-tuning"
+    out = Path(out) if out else build_dir("results") / f"{suite}_adapt_tuning.json"
     fast = budget == "fast"
     study = {**TUNING, **(dict(settings=[dict(steps=10, lr=1e-4), dict(steps=10, lr=1e-3)], demos=3, episodes=2,
                                old_episodes=1) if fast else {})}
-    table = load_table(out, "arm-adapt-tuning", budget) or {}
+    table = load_table(out, experiment, budget) or {}
     old_rows = table.get("rows", {})
-    new_tasks, old_tasks = task_names("adapt"), task_names("pretrain")
-    batch = row(ADAPT_BUDGET, budget)["batch"]
-    table.update({"experiment_id": "arm-adapt-tuning",
-                  "experiment": "arm-adapt-tuning: adaptation steps and learning rate on validation seeds",
-                  "command": command or f"python -m fdp_lite reproduce arm-adapt-tuning --budget {budget} --out {out}",
+    new_tasks, old_tasks = suite_tasks(suite, "adapt"), suite_tasks(suite, "pretrain")
+    batch = row(SUITES[suite]["adapt_budget"], budget)["batch"]
+    table.update({"experiment_id": experiment,
+                  "experiment": f"{experiment}: adaptation steps and learning rate on validation seeds",
+                  "command": command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --out {out}",
                   "budget": budget, "batch": batch, "demos_per_task": study["demos"],
                   "pretrained_results": repo_relative(pretrained),
                   "validation": f"{study['episodes']} episodes per new task and {study['old_episodes']} per old task "
@@ -238,12 +240,13 @@ def reproduce_arm_adapt_tuning(budget="course", out=None, pretrained=None, jobs_
                 r["per_seed"] = kept
                 _summarize(r)
                 continue
-            path = build_dir("checkpoints", "arm_adapt_tuning") / f"{kind}_{strategy}_{s['steps']}_{s['lr']:g}.pt"
+            path = build_dir("checkpoints", f"{suite}_adapt_tuning") / f"{kind}_{strategy}_{s['steps']}_{s['lr']:g}.pt"
             jobs[name] = dict(checkpoint=ckpt, strategy=strategy, demos=study["demos"], seed=0, out=path,
                               new_tasks=new_tasks, old_tasks=old_tasks, episodes=study["episodes"],
                               old_episodes=study["old_episodes"], budget=budget, settings=settings,
                               eval_seed=VAL_SEED)
-    table = _run(table, out, jobs, lambda name: table["rows"][name], progress, jobs_at_once, ARM_RECIPE["settle"])
+    table = _run(table, out, jobs, lambda name: table["rows"][name], progress, jobs_at_once,
+                 SUITES[suite]["recipe"]["settle"])
     scores = {}
     for r in table["rows"].values():
         if r["per_seed"]:

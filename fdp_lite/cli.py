@@ -16,7 +16,8 @@ from .report import table
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adapt.STRATEGIES (checked by a test)
 EXPERIMENTS = ("arm-multitask", "arm-recipe", "arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos",
-               "arm-train-modes", "metaworld-multitask", "metaworld-recipe", "metaworld-adaptation")
+               "arm-train-modes", "metaworld-multitask", "metaworld-recipe", "metaworld-adaptation",
+               "metaworld-adapt-tuning")
 SUITES = ("arm", "metaworld")  # fdp_lite.envs.SUITES
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}
 
@@ -391,7 +392,7 @@ def reproduce_command(args):
     """One of the paper's experiments, resumable; prints the table's summary."""
     import torch
 
-    from .adapt_study import reproduce_adaptation, reproduce_arm_adapt_tuning  # dm_control
+    from .adapt_study import reproduce_adapt_tuning, reproduce_adaptation  # dm_control
     from .component_study import reproduce_arm_components, reproduce_arm_demos
     from .experiments import reproduce_multitask, reproduce_recipe
 
@@ -415,8 +416,8 @@ def reproduce_command(args):
                   f"train {r['train_seconds']} s")
         print("comparison:", json.dumps(result["comparison"]))
         return 0
-    if args.experiment == "arm-adapt-tuning":
-        result = reproduce_arm_adapt_tuning(args.budget, out, args.pretrained, args.jobs, command=command)
+    if args.experiment in ("arm-adapt-tuning", "metaworld-adapt-tuning"):
+        result = reproduce_adapt_tuning(args.budget, out, args.pretrained, args.jobs, command=command, suite=suite)
         for name, r in result["rows"].items():
             print(f"{name:40s} new {r['new_success']:.3f}  old {r['old_success']:.3f}  "
                   f"train {r['train_seconds_mean']} s")

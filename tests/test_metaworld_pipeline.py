@@ -68,12 +68,15 @@ def test_train_tasks_must_be_of_the_suite(capsys):
 
 def test_reproduce_metaworld_multitask_writes_per_task_intervals(tmp_path, monkeypatch):
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    two = ["window-close", "drawer-open"]  # two of the six tasks: the same code, a third of the time
+    suite_tasks = experiments.suite_tasks
+    monkeypatch.setattr(experiments, "suite_tasks", lambda suite, split: two if suite == "metaworld" else
+                        suite_tasks(suite, split))
     out = tmp_path / "results" / "metaworld_multitask.json"
     table = experiments.reproduce_multitask("fast", 1, out, policies=("fdp",), jobs_at_once=1, progress=False,
                                             suite="metaworld")
     saved = json.loads(out.read_text())
-    assert saved["experiment_id"] == "metaworld-multitask" and saved["tasks"] == list(experiments.suite_tasks(
-        "metaworld", "pretrain"))
+    assert saved["experiment_id"] == "metaworld-multitask" and saved["tasks"] == two
     row = table["policies"]["fdp"]
     assert set(row["tasks"]) == set(saved["tasks"]) and all(len(v["ci95_pooled"]) == 2 for v in row["tasks"].values())
     home = tmp_path / "checkpoints" / "metaworld_multitask" / "fdp_s0.pt"
