@@ -37,6 +37,9 @@ METAWORLD_BUDGET = {
     "course": dict(demos=25, steps=12000, batch=128, eval_episodes=40, val_points=16),
     "full": dict(demos=25, steps=50000, batch=256, eval_episodes=40, val_points=25),
 }
+# The course row is the arm tasks' choice; `reproduce metaworld-adapt-tuning` on MetaWorld's validation seeds
+# (data/results/metaworld_adapt_tuning.json) picked the same: 1000 steps at lr 1e-3 (mean new-task success
+# 0.958 over FDP new module, FDP full, DP full; 3000 steps at 1e-3: 0.929; at 1e-4: 0.746 and 0.850).
 METAWORLD_ADAPT_BUDGET = {
     "fast": dict(steps=20, batch=32, lr=1e-3, val_points=2),
     "course": dict(steps=1000, batch=128, lr=1e-3, val_points=10),
