@@ -23,7 +23,6 @@ from .envs import suite_tasks
 from .evaluate import wilson_interval
 from .experiments import (
     EVAL_SEED,
-    SUITES,
     VAL_SEED,
     adapt_arm,
     evaluate_tasks,
@@ -31,6 +30,7 @@ from .experiments import (
     machine_info,
     results_checkpoint,
     run_jobs,
+    suite_settings,
 )
 from .paths import REPO, build_dir, repo_relative, write_json_atomic
 
@@ -132,9 +132,8 @@ def reproduce_adaptation(budget="course", seeds=3, out=None, pretrained=None, jo
     budget = check_budget(budget)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 1")
-    if suite not in SUITES:
-        raise ValueError(f"suite: got {suite!r}, expected one of {', '.join(SUITES)}")
-    settings = row(SUITES[suite]["adapt_budget"], budget)
+    suite_cfg = suite_settings(suite)
+    settings = row(suite_cfg["adapt_budget"], budget)
     pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite}_multitask.json"
     new_tasks, old_tasks = suite_tasks(suite, "adapt"), suite_tasks(suite, "pretrain")
     experiment = f"{suite}-adaptation"
@@ -197,7 +196,7 @@ def reproduce_adaptation(budget="course", seeds=3, out=None, pretrained=None, jo
     def entries_of(key):
         return table["pretrained"][key[0]] if key[1] == "pretrained" else table["rows"][f"{key[0]}/{key[1]}/{key[2]}"]
 
-    return _run(table, out, jobs, entries_of, progress, jobs_at_once, SUITES[suite]["recipe"]["settle"])
+    return _run(table, out, jobs, entries_of, progress, jobs_at_once, suite_cfg["recipe"]["settle"])
 
 
 def reproduce_adapt_tuning(budget="course", out=None, pretrained=None, jobs_at_once=2, progress=True,
@@ -207,8 +206,7 @@ def reproduce_adapt_tuning(budget="course", out=None, pretrained=None, jobs_at_o
     multitask table and 10 demonstrations per new task; `choice` is the setting with the best
     validation success on the new tasks, averaged over the strategies."""
     budget = check_budget(budget)
-    if suite not in SUITES:
-        raise ValueError(f"suite: got {suite!r}, expected one of {', '.join(SUITES)}")
+    suite_cfg = suite_settings(suite)
     pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite}_multitask.json"
     experiment = f"{suite}-adapt-tuning"
     out = Path(out) if out else build_dir("results") / f"{suite}_adapt_tuning.json"
@@ -218,7 +216,7 @@ def reproduce_adapt_tuning(budget="course", out=None, pretrained=None, jobs_at_o
     table = load_table(out, experiment, budget) or {}
     old_rows = table.get("rows", {})
     new_tasks, old_tasks = suite_tasks(suite, "adapt"), suite_tasks(suite, "pretrain")
-    batch = row(SUITES[suite]["adapt_budget"], budget)["batch"]
+    batch = row(suite_cfg["adapt_budget"], budget)["batch"]
     table.update({"experiment_id": experiment,
                   "experiment": f"{experiment}: adaptation steps and learning rate on validation seeds",
                   "command": command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --out {out}",
@@ -246,7 +244,7 @@ def reproduce_adapt_tuning(budget="course", out=None, pretrained=None, jobs_at_o
                               old_episodes=study["old_episodes"], budget=budget, settings=settings,
                               eval_seed=VAL_SEED)
     table = _run(table, out, jobs, lambda name: table["rows"][name], progress, jobs_at_once,
-                 SUITES[suite]["recipe"]["settle"])
+                 suite_cfg["recipe"]["settle"])
     scores = {}
     for r in table["rows"].values():
         if r["per_seed"]:

@@ -244,7 +244,6 @@ def collect_command(args):
         if suite_of(args.task) == "metaworld":
             summary = metaworld_suite.collect_metaworld(args.task, args.episodes, args.seed, args.out,
                                                         progress=not args.json)
-            summary["modes"] = {0: summary["successes"]}
         else:
             summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
     except RuntimeError as e:  # the expert never succeeded: nothing written

@@ -206,10 +206,11 @@ def _action_space(agent, task):
     """The action space a policy's actions are in (None for the experts: the suite's own); a
     ValueError when the task's suite has no such action space (a policy of the other suite)."""
     space = getattr(getattr(agent, "config", None), "action_space", None)
-    if space is not None and space not in SUITE_ACTION_SPACES[suite_of(task)]:
+    suite = suite_of(task)
+    if space is not None and space not in SUITE_ACTION_SPACES[suite]:
         raise ValueError(f"checkpoint: got a policy acting in the {space!r} action space, expected one of "
-                         f"{', '.join(SUITE_ACTION_SPACES[suite_of(task)])} for task {task!r} (of the {suite_of(task)} "
-                         f"suite; a policy trained on another suite cannot run it)")
+                         f"{', '.join(SUITE_ACTION_SPACES[suite])} for task {task!r} (of the {suite} suite; a policy "
+                         f"trained on another suite cannot run it)")
     return space
 
 

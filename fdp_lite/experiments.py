@@ -116,6 +116,13 @@ def recipe_config(recipe, obs_dim, suite="arm"):
                 binary_action_dims=(da - 1,) if r["gripper"] == "binary" else (), obs_indices=obs_indices)
 
 
+def suite_settings(suite):
+    """SUITES[suite] (budget tables, recipe), or a ValueError naming the suites."""
+    if suite not in SUITES:
+        raise ValueError(f"suite: got {suite!r}, expected one of {', '.join(SUITES)}")
+    return SUITES[suite]
+
+
 def _metaworld_config(r):
     if r["action"] != "delta":
         raise ValueError(f"recipe action: got {r['action']!r} for MetaWorld, expected 'delta' (its actions are the "
@@ -475,9 +482,7 @@ def reproduce_multitask(budget="course", seeds=3, out=None, policies=("dp", "fdp
     EVAL_SEED + 1000 * seed ..), and write the table after every (policy, seed). Resumable: pairs
     already in the table whose checkpoint exists and matches are skipped (and named)."""
     budget = check_budget(budget)
-    if suite not in SUITES:
-        raise ValueError(f"suite: got {suite!r}, expected one of {', '.join(SUITES)}")
-    s = SUITES[suite]
+    s = suite_settings(suite)
     b = s["budget"][budget]
     if not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 1")
@@ -626,6 +631,7 @@ def reproduce_recipe(budget="course", out=None, jobs_at_once=2, progress=True, c
     demonstrations, success on validation seeds, train seconds. Resumable like `reproduce
     arm-multitask`."""
     budget = check_budget(budget)
+    suite_settings(suite)
     study = RECIPE_STUDIES[suite]
     tasks = suite_tasks(suite, "pretrain")
     experiment = f"{suite}-recipe"

@@ -131,3 +131,11 @@ def test_render_and_collect_take_metaworld_tasks(tmp_path, capsys):
     assert main(["collect", "--task", "window-close", "--episodes", "1", "--out", str(tmp_path / "w.npz"),
                  "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["successes"] == 1
+
+
+def test_the_command_lines_suites_are_the_librarys():
+    from fdp_lite import cli, envs
+
+    assert cli.SUITES == envs.SUITES == tuple(experiments.SUITES)
+    with pytest.raises(ValueError, match=r"suite: got 'rlbench', expected one of arm, metaworld"):
+        experiments.reproduce_multitask("fast", 1, suite="rlbench")

@@ -94,13 +94,16 @@ class Demos:
     def actions(self, action_space="joint"):
         """The actions (T, Da) in one action space: arm "joint" (`action`) or "ee" (`ee_action`), or
         MetaWorld's "delta" (`action`: hand position change + gripper)."""
-        metaworld = self.metadata.get("suite") == "metaworld"
-        if action_space in ("joint", "delta") and (action_space == "delta") == metaworld:
+        where = self.path or "these demos"
+        if self.metadata.get("suite") == "metaworld":
+            if action_space != "delta":
+                raise ValueError(f"action_space: got {action_space!r} for {where}, of the MetaWorld suite: expected "
+                                 f"delta")
             return self.action
-        if action_space in ("joint", "delta"):
-            suite, want = ("MetaWorld", "delta") if metaworld else ("arm", "joint or ee")
-            raise ValueError(f"action_space: got {action_space!r} for {self.path or 'these demos'}, of the {suite} "
-                             f"suite: expected {want}")
+        if action_space == "delta":
+            raise ValueError(f"action_space: got 'delta' for {where}, of the arm suite: expected joint or ee")
+        if action_space == "joint":
+            return self.action
         if action_space != "ee":
             raise ValueError(f"action_space: got {action_space!r}, expected 'joint', 'ee' or 'delta'")
         if not np.isfinite(self.ee_action).all():

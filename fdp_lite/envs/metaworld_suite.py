@@ -119,8 +119,13 @@ class MetaWorldEnv:
     def hand_path(self, chunk):
         """(H, 3): where a chunk of actions (H, 4) moves the hand: MetaWorld adds action[:3] times
         its action_scale (1 cm) to the hand's mocap target each step, and the hand follows it."""
-        moves = np.clip(np.asarray(chunk, float)[:, :3], -1.0, 1.0) * self._env.action_scale
+        moves = np.clip(np.asarray(chunk, float)[:, :3], -1.0, 1.0) * self.action_scale
         return self.ee_pos().astype(float)[None] + np.cumsum(moves, axis=0)
+
+    @property
+    def action_scale(self):
+        """Metres the hand's target moves per unit of an action's move (MetaWorld's, 0.01)."""
+        return float(self._env.action_scale)
 
     @property
     def model(self):
@@ -197,6 +202,7 @@ def collect_metaworld(task, episodes, seed=0, out=None, max_tries=None, progress
     summary = {"task": task, "episodes_tried": tried, "successes": len(kept), "expert_success_rate": len(kept) / tried,
                "transitions": int(sum(len(e["obs"]) for e in kept)),
                "mean_length": float(np.mean([len(e["obs"]) for e in kept])), "seed": seed,
+               "modes": {0: len(kept)},  # one expert mode (the arm tasks' summary counts several)
                "seconds": round(time.perf_counter() - start, 2), "out": None}
     meta = {"suite": "metaworld", "max_steps": MAX_STEPS, "variations_per_seed_block": VARIATIONS,
             "collected": {k: summary[k] for k in ("task", "episodes_tried", "successes", "seed", "seconds")}}

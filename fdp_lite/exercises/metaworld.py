@@ -49,7 +49,7 @@ def check_hand_path(fn, env=None, seed=0):
     cases = [(rng.uniform(-0.3, 0.8, 3), rng.uniform(-2, 2, (int(rng.integers(1, 17)), 4)), 0.01) for _ in range(8)]
     cases[0] = (cases[0][0], cases[0][1], 0.05)  # another scale, to see it is used
     if env is not None:
-        cases.append((env.ee_pos().astype(float), rng.uniform(-2, 2, (16, 4)), float(env._env.action_scale)))
+        cases.append((env.ee_pos().astype(float), rng.uniform(-2, 2, (16, 4)), env.action_scale))
     for j, (hand, chunk, scale) in enumerate(cases):
         what = f"chunk {j} ({len(chunk)} actions, action_scale {scale})"
         try:
