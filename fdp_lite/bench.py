@@ -6,7 +6,7 @@ and FDP K=4 with DP made of one component of the same width (BENCH_CONFIG, width
 
 The arm recipe's policies (`arm_recipe`): FDP as the arm commands train it (K=4 FiLM-MLP
 components of width 128, DDIM-10, x0 prediction) against the DP it is compared with, matched in
-parameters (`fdp_lite.experiments.arm_config`): the latency of one action chunk at batch 1 and 40
+parameters (`fdp_lite.pipeline.policy_config`): the latency of one action chunk at batch 1 and 40
 (FDP batched, FDP as a loop of K, DP), where a batch-1 FDP chunk spends its time (torch.profiler),
 and the training step at batch 256 in each training mode (`fdp_lite.train.TRAIN_MODES`; the
 compiled one only with `train_modes=True`: it compiles for ~30 s per policy).
@@ -25,7 +25,7 @@ import time
 import torch
 from torch import nn
 
-from .budget import ARM_BUDGET
+from .envs import suite
 from .nets import take_member
 from .policies import FactorizedDiffusionPolicy, PolicyConfig, make_policy
 from .train import Trainer, auto_mode
@@ -102,13 +102,13 @@ ARM_SIZES = dict(obs_dim=55, action_dim=7)  # the arm tasks' observation and joi
 
 def arm_recipe_policies(seed=0):
     """FDP as the arm commands train it, the same FDP as a loop of K denoisers, and DP matched to
-    FDP's parameter count (fdp_lite.experiments.arm_config), all untrained, in eval mode."""
-    from .experiments import arm_config
+    FDP's parameter count (fdp_lite.pipeline.policy_config), all untrained, in eval mode."""
+    from .pipeline import policy_config
 
     torch.manual_seed(seed)
-    fdp = make_policy("fdp", arm_config("fdp", ARM_SIZES)).eval()
+    fdp = make_policy("fdp", policy_config("fdp", ARM_SIZES, suite("arm"))).eval()
     return {"fdp_batched": fdp, "fdp_loop": LoopFDP(fdp).eval(),
-            "dp_matched": make_policy("dp", arm_config("dp", ARM_SIZES)).eval()}
+            "dp_matched": make_policy("dp", policy_config("dp", ARM_SIZES, suite("arm"))).eval()}
 
 
 def chunk_profile(policy, chunks=20, top=6):
@@ -139,7 +139,7 @@ def _trainers(policies, modes, batch_size=256):
     scheduled for the course budget's steps."""
     import copy
 
-    steps = ARM_BUDGET["course"]["steps"]
+    steps = suite("arm").budget["course"]["steps"]
     c, gen = next(iter(policies.values())).config, torch.Generator().manual_seed(0)
     batch = {"obs": torch.randn(batch_size, c.n_obs_steps, c.obs_dim, generator=gen),
              "action": torch.rand(batch_size, c.horizon, c.action_dim, generator=gen) * 2 - 1}
@@ -170,7 +170,7 @@ def arm_recipe(repeats=30, train_repeats=8, seed=0, train_modes=False):
     alone = _side_by_side({"baddbmm": lambda: torch.baddbmm(w.bias, h, w.weight)}, repeats * 20)["baddbmm"]
     out["baddbmm_us_alone_hot_cache"] = round(alone * 1e6, 2)
 
-    auto = auto_mode(ARM_BUDGET["course"]["steps"])
+    auto = auto_mode(suite("arm").budget["course"]["steps"])
     modes = ["fp32", "fused", "bf16"] + (["compile-bf16"] if train_modes else [])
     fns = _trainers({"fdp": fdp, "dp": dp}, modes)
     if train_modes:
@@ -180,7 +180,7 @@ def arm_recipe(repeats=30, train_repeats=8, seed=0, train_modes=False):
             out.setdefault("train_first_step_seconds", {})[k] = round(time.perf_counter() - start, 1)
     train = {k: v * 1e3 for k, v in _side_by_side(fns, train_repeats).items()}
     out["train_step_ms_batch_256"] = {k: round(v, 2) for k, v in train.items()}
-    out["train_auto_mode"] = {"mode": auto, "steps": ARM_BUDGET["course"]["steps"],
+    out["train_auto_mode"] = {"mode": auto, "steps": suite("arm").budget["course"]["steps"],
                               "why": "fdp_lite.train.auto_mode on this machine"}
     best = auto if auto in modes else "bf16"
     r = {"fdp_over_dp_inference_batch_1": infer[1]["fdp_batched"] / infer[1]["dp_matched"],

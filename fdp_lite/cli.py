@@ -3,23 +3,21 @@
 The face of the library: every subcommand's arguments are parsed and typed here, and each
 command calls the library function that does the work, then prints its result (a table, or
 JSON with --json). A ValueError from the library becomes a usage error (exit code 2) naming the
-bad argument. Commands that need the arm tasks (dm_control) or the pictures (rerun, meshcat)
-import them when they run, so `--help` and the light commands start fast.
+bad argument. Commands that need torch, the environments (dm_control, MetaWorld) or the pictures
+(rerun, meshcat) import them when they run, so `--help` and the light commands start fast.
 """
 import argparse
 import json
 import sys
 
 from .budget import BUDGETS, DEFAULT
+from .envs import REGISTRY as SUITES
 from .report import table
+from .settings import TRAIN_MODES
+from .studies import EXPERIMENTS, RESULTS
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adapt.STRATEGIES (checked by a test)
-EXPERIMENTS = ("arm-multitask", "arm-recipe", "arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos",
-               "arm-train-modes", "metaworld-multitask", "metaworld-recipe", "metaworld-adaptation",
-               "metaworld-adapt-tuning")
-SUITES = ("arm", "metaworld")  # fdp_lite.envs.SUITES
-RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------
@@ -36,27 +34,17 @@ def at_least(low):
     return parse
 
 
-def task_list(text, check=None):
-    """An argparse type: comma-separated arm task names, each a known one (`check`: another test)."""
-    from .envs.registry import check_task
+def task_list(text):
+    """An argparse type: comma-separated task names, each a task of a suite (arm, MetaWorld)."""
+    from .envs import suite_of_task
 
     names = [t.strip() for t in str(text).split(",") if t.strip()]
     if not names:
         raise argparse.ArgumentTypeError(f"got {text!r}, expected comma-separated task names")
     try:
-        return [(check or check_task)(t) for t in names]
+        return [suite_of_task(t) and t for t in names]
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def suite_task_list(text):
-    """An argparse type: comma-separated task names of either suite (arm tasks, MetaWorld tasks)."""
-    from .envs import check_suite_task  # dm_control
-
-    return task_list(text, check_suite_task)
-
-
-TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")  # fdp_lite.train.TRAIN_MODES (tested equal)
 
 
 def add_train_mode(p):
@@ -103,7 +91,7 @@ def build_parser():
     p.add_argument("--json", action="store_true")
     p = sub.add_parser("eval", help="success rates of a checkpoint (or 'expert') on arm or MetaWorld tasks, batched")
     p.add_argument("--checkpoint", required=True, help="a policy checkpoint, or 'expert' for the scripted experts")
-    p.add_argument("--tasks", required=True, type=suite_task_list,
+    p.add_argument("--tasks", required=True, type=task_list,
                    help="comma-separated task names (arm tasks or MetaWorld tasks, e.g. door-open)")
     p.add_argument("--episodes", type=at_least(1), default=40)
     p.add_argument("--seed", type=at_least(0), default=1000)
@@ -120,7 +108,7 @@ def build_parser():
                    "composition's; needs --checkpoint")
     p = sub.add_parser("train", help="train one policy on arm-task or MetaWorld demonstrations")
     p.add_argument("--suite", default="arm", choices=SUITES, help="the suite the tasks are of (default arm)")
-    p.add_argument("--tasks", required=True, type=suite_task_list,
+    p.add_argument("--tasks", required=True, type=task_list,
                    help="comma-separated task names of the suite (e.g. cube-red,place-low or door-open,hammer)")
     p.add_argument("--policy", required=True, choices=POLICY_KINDS)
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
@@ -135,7 +123,7 @@ def build_parser():
     p.add_argument("--suite", default="arm", choices=SUITES, help="the suite the checkpoint and tasks are of")
     p.add_argument("--checkpoint", required=True, help="a pretrained multitask checkpoint (python -m fdp_lite train)")
     p.add_argument("--strategy", required=True, choices=STRATEGIES)
-    p.add_argument("--tasks", type=suite_task_list, default=None,
+    p.add_argument("--tasks", type=task_list, default=None,
                    help="comma-separated task names (default: the suite's held-out split; arm: cube-blue,place-high)")
     p.add_argument("--demos", type=at_least(1), default=10, help="demonstrations per task")
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
@@ -154,6 +142,11 @@ def build_parser():
                                                       "metaworld-adaptation: the multitask results they start from "
                                                       "or reuse (default data/results/<suite>_multitask.json)")
     p.add_argument("--jobs", type=at_least(1), default=2, help="(policy, seed) jobs run at once, one CPU thread each")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="where the jobs run: local processes (default), or a Ray cluster (an optional install: "
+                        "pip install ray)")
+    p.add_argument("--address", default=None, help="with --executor ray: the cluster's address (default: start a "
+                                                    "local Ray instance)")
     add_threads(p)
     return parser
 
@@ -236,16 +229,11 @@ def tasks_command(args):
 
 
 def collect_command(args):
-    """Record expert demonstrations of one task into a .npz file."""
-    from .data.collection import collect  # dm_control
-    from .envs import metaworld_suite, suite_of
+    """Record expert demonstrations of one task (arm or MetaWorld) into a .npz file."""
+    from .data import collect
 
     try:
-        if suite_of(args.task) == "metaworld":
-            summary = metaworld_suite.collect_metaworld(args.task, args.episodes, args.seed, args.out,
-                                                        progress=not args.json)
-        else:
-            summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
+        summary = collect(args.task, args.episodes, args.seed, args.out, progress=not args.json)
     except RuntimeError as e:  # the expert never succeeded: nothing written
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -300,10 +288,10 @@ def render_command(args):
 
 def render_expert(args):
     """One scripted-expert episode as a meshcat page."""
-    from .envs import check_suite_task  # dm_control
+    from .envs import suite_of_task
     from .viz.replay import check_out, record_expert, replay_html  # meshcat, mujoco
 
-    check_suite_task(args.task)
+    suite_of_task(args.task)
     out = check_out(args.out, "--out")
     rec = record_expert(args.task, args.seed)
     page = replay_html(rec, out)
@@ -316,11 +304,11 @@ def render_expert(args):
 def render_components(args):
     """The two pages of viz.components.components_html, and each rollout's success."""
     from .checkpoint import load_checkpoint  # torch
-    from .envs import check_suite_task  # dm_control
+    from .envs import suite_of_task
     from .viz.components import components_html  # meshcat, mujoco
     from .viz.replay import check_out
 
-    check_suite_task(args.task)
+    suite_of_task(args.task)
     out = check_out(args.out, "--out")
     try:
         policy = load_checkpoint(args.checkpoint)
@@ -338,28 +326,28 @@ def render_components(args):
     return 0
 
 
-def check_suite(suite, tasks):
-    """`tasks` if every one is of `suite`, else a ValueError naming the ones that are not."""
-    from .envs import suite_of
+def check_suite(name, tasks):
+    """The Suite `name` if every task is of it, else a ValueError naming the ones that are not."""
+    from .envs import suite, suite_of_task
 
-    other = [t for t in tasks if suite_of(t) != suite]
+    other = [t for t in tasks if suite_of_task(t).name != name]
     if other:
-        raise ValueError(f"--tasks: got {', '.join(other)}, not tasks of the --suite {suite!r} (pass --suite "
-                         f"{suite_of(other[0])} for them)")
-    return tasks
+        raise ValueError(f"--tasks: got {', '.join(other)}, not tasks of the --suite {name!r} (pass --suite "
+                         f"{suite_of_task(other[0]).name} for them)")
+    return suite(name)
 
 
 def train_command(args):
-    """Train one policy on arm-task demonstrations; prints its log's summary as JSON."""
+    """Train one policy on a suite's demonstrations; prints its log's summary as JSON."""
     import numpy as np
     import torch
 
-    from .experiments import train_arm  # dm_control
+    from .pipeline import train_policy
 
     torch.set_num_threads(args.threads)
-    check_suite(args.suite, args.tasks)
-    log = train_arm(args.tasks, args.policy, args.budget, args.seed, args.out, args.demos,
-                    recipe={"train_mode": args.train_mode})
+    suite = check_suite(args.suite, args.tasks)
+    log = train_policy(args.tasks, args.policy, args.budget, args.seed, args.out, args.demos,
+                       settings=suite.train_settings(args.budget, mode=args.train_mode))
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
     print(json.dumps({k: log[k] for k in ("policy", "tasks", "params", "steps", "train_seconds", "train_mode",
                                           "checkpoint")}
@@ -372,13 +360,13 @@ def adapt_command(args):
     import numpy as np
     import torch
 
-    from .envs import suite_tasks
-    from .experiments import adapt_arm  # dm_control
+    from .envs import suite
+    from .pipeline import adapt_policy
 
     torch.set_num_threads(args.threads)
-    tasks = check_suite(args.suite, args.tasks) if args.tasks else suite_tasks(args.suite, "adapt")
-    log = adapt_arm(args.checkpoint, args.strategy, tasks, args.demos, args.budget, args.seed, args.out,
-                    mode=args.train_mode)
+    s = check_suite(args.suite, args.tasks) if args.tasks else suite(args.suite)
+    log = adapt_policy(args.checkpoint, args.strategy, args.tasks or s.task_names("adapt"), args.budget, args.seed,
+                       args.out, settings=s.adapt_settings(args.budget, args.demos, mode=args.train_mode))
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
     keys = ("policy", "strategy", "tasks", "pretrain_tasks", "params", "trainable_params", "steps", "train_seconds",
             "train_mode", "checkpoint")
@@ -388,61 +376,18 @@ def adapt_command(args):
 
 
 def reproduce_command(args):
-    """One of the paper's experiments, resumable; prints the table's summary."""
+    """One of the paper's experiments (fdp_lite.studies), resumable; prints the table's summary."""
     import torch
 
-    from .adapt_study import reproduce_adapt_tuning, reproduce_adaptation  # dm_control
-    from .component_study import reproduce_arm_components, reproduce_arm_demos
-    from .experiments import reproduce_multitask, reproduce_recipe
+    from . import studies
 
     torch.set_num_threads(args.threads)
     command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
-    out = args.out or RESULTS[args.experiment]
-    suite = args.experiment.split("-")[0]
-    if args.experiment in ("arm-recipe", "metaworld-recipe"):
-        result = reproduce_recipe(args.budget, out, args.jobs, command=command, suite=suite)
-        for name in result["ranking"]:
-            r = result["rows"][name]
-            print(f"{name:36s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
-                  f"train {r['train_seconds']} s")
-        return 0
-    if args.experiment == "arm-train-modes":
-        from .train_modes_study import reproduce_arm_train_modes
-
-        result = reproduce_arm_train_modes(args.budget, out, args.jobs, command=command)
-        for name, r in result["rows"].items():
-            print(f"{name:20s} val success {r['mean_success']:.3f}  val mse {r['final_val_mse']}  "
-                  f"train {r['train_seconds']} s")
-        print("comparison:", json.dumps(result["comparison"]))
-        return 0
-    if args.experiment in ("arm-adapt-tuning", "metaworld-adapt-tuning"):
-        result = reproduce_adapt_tuning(args.budget, out, args.pretrained, args.jobs, command=command, suite=suite)
-        for name, r in result["rows"].items():
-            print(f"{name:40s} new {r['new_success']:.3f}  old {r['old_success']:.3f}  "
-                  f"train {r['train_seconds_mean']} s")
-        print("choice:", result.get("choice"))
-        return 0
-    if args.experiment in ("arm-components", "arm-demos"):
-        run = reproduce_arm_components if args.experiment == "arm-components" else reproduce_arm_demos
-        result = run(args.budget, out, args.pretrained, args.jobs, command=command)
-        for name, r in result["rows"].items():
-            print(f"{name:28s} params {r['params']:>8d}  mean success {r['mean_success']:.3f}  "
-                  + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in r["tasks"].items()))
-        for label, r in result.get("component_alone", {}).get("rows", {}).items():
-            print(f"{label:28s} alone: mean success {r['mean_success']:.3f}")
-        return 0
-    if args.experiment in ("arm-adaptation", "metaworld-adaptation"):
-        result = reproduce_adaptation(args.budget, args.seeds, out, args.pretrained, args.jobs, command=command,
-                                      suite=suite)
-        for name, r in {**{f"{k}/pretrained": v for k, v in result["pretrained"].items()}, **result["rows"]}.items():
-            print(f"{name:28s} new {r['new_success']:.3f}  old {r['old_success']:.3f}  "
-                  f"trainable {r.get('trainable_params', 0):>8d}  train {r.get('train_seconds_mean', 0)} s")
-        return 0
-    result = reproduce_multitask(args.budget, args.seeds, out, jobs_at_once=args.jobs, command=command, suite=suite)
-    for kind, row in result["policies"].items():
-        if row["per_seed"]:
-            print(f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "
-                  + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in row["tasks"].items()))
+    result = studies.reproduce(args.experiment, budget=args.budget, seeds=args.seeds,
+                               out=args.out or RESULTS[args.experiment], pretrained=args.pretrained,
+                               jobs_at_once=args.jobs, command=command, executor=args.executor, address=args.address)
+    for line in studies.study(args.experiment).lines(result):
+        print(line)
     return 0
 
 

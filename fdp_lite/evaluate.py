@@ -1,35 +1,41 @@
-"""Success rates on the arm tasks, with 95% Wilson intervals, evaluated in batch.
+"""Success rates on the tasks of either suite (the arm tasks, MetaWorld), with 95% Wilson
+intervals, evaluated in batch.
 
     result = evaluate(policy, "cube-red", episodes=40, seed=1000)    # a fdp_lite Policy
-    result = evaluate("expert", "cube-red", episodes=40, seed=1000)  # the scripted experts
+    result = evaluate("expert", "door-open", episodes=40, seed=1000)  # the scripted experts
 
-`evaluate` runs the N episodes' environments in lockstep: episode i is `make_env(task)` (or, for
-a MetaWorld task, `fdp_lite.envs.metaworld_suite.MetaWorldEnv(task)`) reset
-with seed + i, and every control chunk makes ONE policy call for all live episodes (the stacked
-observation histories, (B, To, Do)), whose Ta actions each live environment then executes.
-Episodes that end (success or time limit) drop out of the batch. The policy's history of To
-observations starts with the first observation repeated, as in training (Diffusion Policy's
-padding). The experts go through the same loop, one action per step.
+The task's suite (`fdp_lite.envs.Suite`) is resolved once, in `evaluate` / `evaluate_sequential`
+(or given by the caller, `suite=`), and passed down: it builds the environments
+(`suite.make_env(task, action_space)`) and the experts (`suite.make_expert`). `evaluate` runs the N
+episodes' environments in lockstep: episode i is reset with seed + i, and every control chunk
+makes ONE policy call for all live episodes (the stacked observation histories, (B, To, Do)),
+whose Ta actions each live environment then executes. Episodes that end (success or time limit)
+drop out of the batch. The policy's history of To observations starts with the first observation
+repeated, as in training (Diffusion Policy's padding). The experts go through the same loop, one
+action per step.
 
-Where the environments step: for a fdp_lite Policy without images and with no videos asked for,
-in `workers` worker processes (`fdp_lite.vecenv`; default one per core, at most one per episode),
-each executing its share of the live episodes' chunks, while the policy runs in this process once
-per chunk for all live episodes. The same observation batches reach the policy in the same order
-as in one process, so the results (successes, lengths, the noise drawn) are identical to
-`workers=1`. With workers=1, and always for the experts, image policies, other agent objects and
-video recording, every environment steps here, one after another. The environments (in this
-process: `env_pool`; in workers: `vecenv.vector_env`) are built once per process and reused by
-later evaluations.
+One loop (`_run`) plays every evaluation through the `reset` / `step_chunks` interface of
+`fdp_lite.vecenv`: a `VecEnv` (environments in worker processes) or a `LocalVecEnv` (environments
+here, with hooks for video frames and camera images). For a fdp_lite Policy without images and with
+no videos asked for, the environments step in `workers` worker processes (default one per core, at
+most one per episode), each executing its share of the live episodes' chunks, while the policy
+runs in this process once per chunk for all live episodes. The same observation batches reach the
+policy in the same order as in one process, so the results (successes, lengths, the noise drawn)
+are identical to `workers=1`. With workers=1, and always for the experts, image policies, other
+agent objects and video recording, every environment steps here, one after another. The
+environments (in this process: `env_pool`; in workers: `vecenv.vector_env`) are built once per
+process and reused by later evaluations.
 
-`evaluate_sequential` plays the same episodes one at a time (a policy call per chunk per
-episode); with a deterministic agent both give identical results. Policy sampling noise comes
-from a torch generator seeded with `seed`, so a run is reproducible, but the batched and
+`evaluate_sequential` plays the same episodes one at a time on one environment (a policy call per
+chunk per episode); with a deterministic agent both give identical results. Policy sampling noise
+comes from a torch generator seeded with `seed`, so a run is reproducible, but the batched and
 sequential runs draw different noise for a stochastic policy.
 """
 import math
 import multiprocessing as mp
 import time
 from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +43,9 @@ import torch
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
-from .envs import SUITE_ACTION_SPACES, check_action_space, check_suite_task, make_suite_env, make_suite_expert, suite_of
-from .vecenv import check_workers, vector_env
+from .envs import suite as named_suite
+from .envs import suite_of_task
+from .vecenv import LocalVecEnv, check_workers, vector_env
 
 
 def wilson_interval(successes, n, z=1.96):
@@ -60,24 +67,28 @@ def wilson_interval(successes, n, z=1.96):
 class PolicyAgent:
     """A fdp_lite policy, with a To-step observation history per episode (and, for a policy with
     `config.image_shape`, a To-step history of env.image_obs() camera images). `options` go to
-    every predict_action call (e.g. {"component": 0}: one FDP component alone)."""
+    every predict_action call (e.g. {"component": 0}: one FDP component alone). `suite`: the task's
+    Suite, for the messages of `check` (None: the suite of the task checked)."""
 
-    def __init__(self, policy, seed=0, options=None):
+    def __init__(self, policy, seed=0, options=None, suite=None):
         self.policy = policy.eval()
         self.options = dict(options or {})
         c = policy.config
         self.To, self.Ta = c.n_obs_steps, c.n_action_steps
         self.generator = torch.Generator(device=policy.device).manual_seed(seed)
+        self.suite = suite
         self.history = {}
         self.image_shape = tuple(getattr(c, "image_shape", ()) or ())
-        self.images, self.envs = {}, {}  # image histories and environments, for image policies
+        self.images, self.envs, self.frames = {}, {}, {}  # image histories, environments, images watched
 
     def check(self, env, task):
+        """A ValueError unless the policy fits `env` (an environment, or a VecEnv: obs_dim and action_dim)."""
         c = self.policy.config
         if c.obs_dim != env.obs_dim or c.action_dim != env.action_dim:
+            suite = self.suite or suite_of_task(task)
             raise ValueError(f"checkpoint: got a policy with obs_dim {c.obs_dim}, action_dim {c.action_dim}, "
                              f"expected obs_dim {env.obs_dim}, action_dim {env.action_dim} for task {task!r} "
-                             f"(of the {suite_of(task)} suite; a policy trained on another suite cannot run it)")
+                             f"(of the {suite.name} suite; a policy trained on another suite cannot run it)")
         if self.image_shape and self.image_shape != tuple(env.image_obs().shape):
             raise ValueError(f"checkpoint: got a policy with image_shape {self.image_shape}, expected "
                              f"{tuple(env.image_obs().shape)} (env.image_obs()) for task {task!r}")
@@ -85,13 +96,21 @@ class PolicyAgent:
     def reset(self, i, env, obs, seed):
         self.history[i] = deque([np.asarray(obs, np.float32)] * self.To, maxlen=self.To)
         if self.image_shape:
-            self.envs[i] = env
+            self.envs[i], self.frames[i] = env, deque()
             self.images[i] = deque([env.image_obs()] * self.To, maxlen=self.To)
 
+    def watch(self, i, env):
+        """The evaluator's hook on in-process environments, after each action episode i's env executes:
+        an image policy keeps env.image_obs() then, for the observe(i, obs) of that step."""
+        if i in self.frames:
+            self.frames[i].append(env.image_obs())
+
     def observe(self, i, obs):
+        """The observation after one executed action (and its image: the one watched, else env.image_obs() now)."""
         self.history[i].append(np.asarray(obs, np.float32))
         if i in self.images:
-            self.images[i].append(self.envs[i].image_obs())
+            frames = self.frames[i]
+            self.images[i].append(frames.popleft() if frames else self.envs[i].image_obs())
 
     def plan(self, live, envs):
         """(B, Ta, Da) actions for the live episodes, from one policy call."""
@@ -106,17 +125,19 @@ class PolicyAgent:
 
 
 class ExpertAgent:
-    """The task's scripted expert, one per episode (seeded like the episode), one action per plan."""
+    """The task's scripted expert (`suite.make_expert`; None: the task's suite), one per episode
+    (seeded like the episode), one action per plan."""
 
-    def __init__(self, task):
-        self.task = task
+    def __init__(self, task, suite=None):
+        self.suite = suite_of_task(task) if suite is None else named_suite(suite)
+        self.task = self.suite.check_task(task)
         self.experts = {}
 
     def check(self, env, task):
         pass
 
     def reset(self, i, env, obs, seed):
-        self.experts[i] = make_suite_expert(self.task, seed=seed)
+        self.experts[i] = self.suite.make_expert(self.task, seed=seed)
         self.experts[i].reset(env)
 
     def observe(self, i, obs):
@@ -126,15 +147,19 @@ class ExpertAgent:
         return np.stack([np.asarray(self.experts[i].act(envs[i]), np.float32) for i in live])[:, None]
 
 
-def make_agent(agent, task, seed, options=None):
+def make_agent(agent, task, seed, options=None, suite=None):
     """The evaluator's agent for `agent`: 'expert', a fdp_lite Policy (sampled with `options`),
-    or an object with this module's agent methods (check, reset, observe, plan)."""
+    or an object with this module's agent methods: check(env, task); reset(i, env, obs, seed) at
+    the start of episode i (env: None when the environments step in worker processes); plan(live,
+    envs) -> (B, k, Da), the next actions of the live episodes; observe(i, obs) for each action
+    executed, once the chunk has been stepped; and optionally watch(i, env), called with the
+    environment after each action it executes in this process. `suite`: the task's Suite."""
     if isinstance(agent, str):
         if agent != "expert":
             raise ValueError(f"agent: got {agent!r}, expected a fdp_lite Policy or 'expert'")
-        return ExpertAgent(task)
+        return ExpertAgent(task, suite)
     if hasattr(agent, "predict_action") and hasattr(agent, "config"):
-        return PolicyAgent(agent, seed, options)
+        return PolicyAgent(agent, seed, options, suite)
     if options:
         raise ValueError(f"options: got {options!r}, expected none for an agent that is not a fdp_lite Policy")
     if hasattr(agent, "plan") and hasattr(agent, "reset"):
@@ -144,11 +169,12 @@ def make_agent(agent, task, seed, options=None):
 
 # -- the evaluators ---------------------------------------------------------------------------------
 def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True, options=None,
-             workers=None):
+             workers=None, suite=None):
     """Success of `agent` on `episodes` episodes of `task` (env seeds seed .. seed+episodes-1),
     all environments stepped in lockstep with one agent call per chunk for all live episodes.
     `options` go to every `predict_action` call of a policy: sampler, num_steps, and for FDP
-    component, mask or weights (e.g. {"sampler": "ddpm", "num_steps": 100}).
+    component, mask or weights (e.g. {"sampler": "ddpm", "num_steps": 100}). `suite`: the task's
+    Suite (or its name) when the caller has it; None: the suite of `task`.
 
     `workers`: how many processes step the environments of a fdp_lite Policy without images when
     no videos are asked for (None: one per core, `os.cpu_count()`, at most `episodes`; inside a
@@ -158,58 +184,57 @@ def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2,
 
     Returns a dict: task, episodes, successes, success_rate, ci95 (low, high), episode_lengths,
     success (per episode), seeds, seconds, policy_calls, agent_seconds (the part of the seconds
-    spent in the agent), videos (mp4 files of the first `video_episodes` episodes), workers (the
-    processes that stepped the environments; 1: this one).
+    spent in the agent), videos (mp4 files of the first `video_episodes` episodes; the arm tasks
+    only), workers (the processes that stepped the environments; 1: this one).
     """
-    task, episodes, seed = _check_args(task, episodes, seed)
-    if video_dir and video_episodes and suite_of(task) == "metaworld":
-        raise ValueError(f"video_dir: got {str(video_dir)!r} for the MetaWorld task {task!r}, expected None "
-                         f"(MetaWorld episodes are not recorded as videos yet)")
+    suite, task, episodes, seed = _check_args(task, episodes, seed, suite, video_dir, video_episodes)
     workers = _workers(workers, episodes)
     start = time.perf_counter()
-    agent_ = make_agent(agent, task, seed, options)
-    recording = bool(video_dir) and video_episodes != 0
-    if workers > 1 and type(agent_) is PolicyAgent and not agent_.image_shape and not recording:
-        vec = vector_env(task, episodes, _action_space(agent, task), workers)
-        return _run(agent_, task, list(range(episodes)), seed, None, lockstep=True, start=start, video_dir=None,
-                    video_episodes=0, progress=progress, vec=vec)
-    envs = env_pool(task, episodes, _action_space(agent, task))
-    return _run(agent_, task, list(range(episodes)), seed, lambda i: envs[i],
-                lockstep=True, start=start, video_dir=video_dir, video_episodes=video_episodes, progress=progress)
+    agent_ = make_agent(agent, task, seed, options, suite)
+    space = _action_space(agent, suite, task)
+    videos = _videos(video_dir, task, seed, list(range(episodes))[:video_episodes])
+    if workers > 1 and type(agent_) is PolicyAgent and not agent_.image_shape and not videos:
+        vec = vector_env(task, episodes, space, workers, suite)
+    else:
+        vec = LocalVecEnv(env_pool(task, episodes, space, suite), _hooks(agent_, videos))
+    return _run(agent_, vec, _Plan(seed, episodes, episodes, progress, start, videos))
 
 
 def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2, progress=True,
-                        options=None):
-    """The same episodes as `evaluate`, played one after another in one environment."""
-    task, episodes, seed = _check_args(task, episodes, seed)
+                        options=None, suite=None):
+    """The same episodes as `evaluate`, played one after another in one environment (`suite`: as for
+    `evaluate`)."""
+    suite, task, episodes, seed = _check_args(task, episodes, seed, suite, video_dir, video_episodes)
     start = time.perf_counter()
-    env = env_pool(task, 1, _action_space(agent, task))[0]
-    return _run(make_agent(agent, task, seed, options), task, list(range(episodes)), seed, lambda i: env,
-                lockstep=False, start=start, video_dir=video_dir, video_episodes=video_episodes, progress=progress)
+    env = env_pool(task, 1, _action_space(agent, suite, task), suite)[0]
+    agent_ = make_agent(agent, task, seed, options, suite)
+    videos = _videos(video_dir, task, seed, list(range(episodes))[:video_episodes])
+    vec = LocalVecEnv(dict.fromkeys(range(episodes), env), _hooks(agent_, videos))  # every episode on one env
+    return _run(agent_, vec, _Plan(seed, episodes, 1, progress, start, videos))
 
 
 _POOL = {}
 
 
-def env_pool(task, n, action_space=None):
-    """n environments of `task` reading actions in `action_space`, built once per process and
-    reused (every episode starts with reset(seed), which sets the whole state; building one takes
-    ~60 ms)."""
-    action_space = check_action_space(task, action_space)
-    pool = _POOL.setdefault((task, action_space), [])
+def env_pool(task, n, action_space=None, suite=None):
+    """n environments of `task` (`suite.make_env`; None: the task's suite) reading actions in
+    `action_space`, built once per process and reused (every episode starts with reset(seed), which
+    sets the whole state; building one takes ~60 ms)."""
+    suite = suite_of_task(task) if suite is None else named_suite(suite)
+    action_space = suite.check_action_space(action_space)
+    pool = _POOL.setdefault((suite.check_task(task), action_space), [])
     while len(pool) < n:
-        pool.append(make_suite_env(task, action_space=action_space))
+        pool.append(suite.make_env(task, action_space=action_space))
     return pool[:n]
 
 
-def _action_space(agent, task):
+def _action_space(agent, suite, task):
     """The action space a policy's actions are in (None for the experts: the suite's own); a
     ValueError when the task's suite has no such action space (a policy of the other suite)."""
     space = getattr(getattr(agent, "config", None), "action_space", None)
-    suite = suite_of(task)
-    if space is not None and space not in SUITE_ACTION_SPACES[suite]:
+    if space is not None and space not in suite.action_spaces:
         raise ValueError(f"checkpoint: got a policy acting in the {space!r} action space, expected one of "
-                         f"{', '.join(SUITE_ACTION_SPACES[suite])} for task {task!r} (of the {suite} suite; a policy "
+                         f"{', '.join(suite.action_spaces)} for task {task!r} (of the {suite.name} suite; a policy "
                          f"trained on another suite cannot run it)")
     return space
 
@@ -223,76 +248,83 @@ def _workers(workers, episodes):
     return 1 if me.daemon else workers  # a daemonic process may not start processes
 
 
-def _check_args(task, episodes, seed):
-    check_suite_task(task)
+def _check_args(task, episodes, seed, suite, video_dir, video_episodes):
+    """(the Suite, task, episodes, seed), checked: the suite resolved here, once, for all below."""
+    suite = suite_of_task(task) if suite is None else named_suite(suite)
+    suite.check_task(task)
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: got {seed!r}, expected an integer >= 0")
-    return task, int(episodes), int(seed)
+    if video_dir and video_episodes and suite.name == "metaworld":
+        raise ValueError(f"video_dir: got {str(video_dir)!r} for the {suite.title} task {task!r}, expected None "
+                         f"({suite.title} episodes are not recorded as videos yet)")
+    return suite, task, int(episodes), int(seed)
 
 
-def _run(agent, task, ids, seed, env_of, lockstep, start, video_dir, video_episodes, progress, vec=None):
-    """Play the episodes `ids` (lockstep: all at once; else one after another) with environments
-    env_of(i) stepped here, or, with `vec` (a vecenv.VecEnv, lockstep, no videos), in its workers."""
-    agent.check(vec if vec is not None else env_of(ids[0]), task)
-    recorders = {i: _Video(video_dir, task, seed + i) for i in ids[:video_episodes]} if video_dir else {}
+@dataclass
+class _Plan:
+    """What `_run` plays: episode i (0 .. n-1) from env seed seed + i, `at_once` episodes at a time
+    (n: all in lockstep; 1: one after another); `start`: when the evaluation began (its seconds);
+    `videos`: episode -> _Video, fed by the vec env's hooks (see `_hooks`), closed at the end."""
+    seed: int
+    n: int
+    at_once: int
+    progress: bool = False
+    start: float = field(default_factory=time.perf_counter)
+    videos: dict = field(default_factory=dict)
+
+
+def _run(agent, vec, plan):
+    """Play `plan`'s episodes with `agent` on `vec` (a vecenv.VecEnv or LocalVecEnv; episode i is
+    its environment i) and return `evaluate`'s dict."""
+    ids = list(range(plan.n))
+    agent.check(vec.envs.get(0, vec), vec.task)  # an environment here, else the VecEnv (its dims)
     lengths, success = {}, {}
     policy_calls, plan_seconds = 0, 0.0
-    bar = tqdm(total=len(ids), desc=f"eval {task}", disable=not progress, mininterval=1.0)
-    groups = [ids] if lockstep else [[i] for i in ids]
-    for group in groups:
-        if vec is not None:
-            envs = {}  # the environments are in the workers (a PolicyAgent needs none of them)
-            first = vec.reset({i: seed + i for i in group})
-            for i in group:
-                agent.reset(i, None, first[i], seed + i)
-        else:
-            envs = {i: env_of(i) for i in group}
-            for i in group:
-                obs = envs[i].reset(seed=seed + i)
-                agent.reset(i, envs[i], obs, seed + i)
-                if i in recorders:
-                    recorders[i].add(envs[i])
-        live = list(group)
+    bar = tqdm(total=plan.n, desc=f"eval {vec.task}", disable=not plan.progress, mininterval=1.0)
+    for group in (ids[k:k + plan.at_once] for k in range(0, plan.n, plan.at_once)):
+        envs = {i: vec.envs.get(i) for i in group}  # None where the environments are in workers
+        first = vec.reset({i: plan.seed + i for i in group})
+        for i in group:
+            agent.reset(i, envs[i], first[i], plan.seed + i)
+        live = group
         while live:
             t0 = time.perf_counter()
-            actions = agent.plan(live, envs)  # (B, n, Da)
+            actions = agent.plan(live, envs)  # (B, k, Da)
             plan_seconds += time.perf_counter() - t0
             policy_calls += 1
-            still = []
-            if vec is not None:
-                stepped = vec.step_chunks({i: actions[row] for row, i in enumerate(live)})
-            for row, i in enumerate(live):
-                if vec is not None:
-                    observations, ok, done, t = stepped[i]
-                    for obs in observations:
-                        agent.observe(i, obs)
-                else:
-                    env = envs[i]
-                    for a in actions[row]:
-                        obs, ok, done, _ = env.step(a)
-                        agent.observe(i, obs)
-                        if i in recorders:
-                            recorders[i].add(env)
-                        if done:
-                            break
-                    t = env.t
+            stepped = vec.step_chunks({i: actions[row] for row, i in enumerate(live)})
+            for i in live:
+                observations, ok, done, t = stepped[i]
+                for obs in observations:
+                    agent.observe(i, obs)
                 if done:
-                    success[i], lengths[i] = bool(ok), int(t)
+                    success[i], lengths[i] = ok, t
                     bar.update(1)
-                else:
-                    still.append(i)
-            live = still
+            live = [i for i in live if i not in success]
     bar.close()
-    videos = [r.close() for r in recorders.values()]
-    n, k = len(ids), sum(success.values())
-    low, high = wilson_interval(k, n)
-    return {"task": task, "episodes": n, "successes": k, "success_rate": k / n, "ci95": (low, high),
+    videos = [v.close() for v in plan.videos.values()]
+    k = sum(success.values())
+    low, high = wilson_interval(k, plan.n)
+    return {"task": vec.task, "episodes": plan.n, "successes": k, "success_rate": k / plan.n, "ci95": (low, high),
             "episode_lengths": [lengths[i] for i in ids], "success": [success[i] for i in ids],
-            "seeds": [seed + i for i in ids], "seconds": round(time.perf_counter() - start, 3),
+            "seeds": [plan.seed + i for i in ids], "seconds": round(time.perf_counter() - plan.start, 3),
             "policy_calls": policy_calls, "agent_seconds": round(plan_seconds, 3),
-            "videos": [str(v) for v in videos if v], "workers": vec.workers if vec is not None else 1}
+            "videos": [str(v) for v in videos if v], "workers": vec.workers}
+
+
+def _videos(video_dir, task, seed, ids):
+    """episode -> _Video of the episodes `ids` recorded to `video_dir` (none without one)."""
+    return {i: _Video(video_dir, task, seed + i) for i in ids} if video_dir else {}
+
+
+def _hooks(agent, videos):
+    """The LocalVecEnv hooks of an evaluation: the agent's watch (image policies) and the video frames."""
+    hooks = [agent.watch] if callable(getattr(agent, "watch", None)) else []
+    if videos:
+        hooks.append(lambda i, env: videos[i].add(env) if i in videos else None)
+    return hooks
 
 
 class _Video:

@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import torch
 from tqdm.auto import tqdm
 
-TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")
+from .settings import TRAIN_MODES
+
 COMPILE_MIN_STEPS = 2000  # compiling costs ~20-40 s on a 2-core CPU: only worth it for runs this long
 
 

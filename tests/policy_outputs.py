@@ -8,8 +8,8 @@ It was run on the library as of commit b2666c4, before the per-chunk caching of 
 import sys
 
 import torch
-
 from fdp_lite.experiments import arm_config
+
 from fdp_lite.policies import PolicyConfig, make_policy
 
 SIZES = dict(obs_dim=55, action_dim=7)

@@ -236,3 +236,21 @@ def test_home_qpos_is_what_ik_finds():
         assert np.linalg.norm(pos - np.array(arm.HOME_PINCH_POS)) < 1e-3
     finally:
         env.reset(seed=0)
+
+
+def test_expert_phases_come_in_order():
+    import itertools
+
+    from fdp_lite.envs import PHASES, make_expert
+
+    for task, phases in (("cube-red", ["approach", "grasp", "carry", "place"]), ("reach", ["approach"])):
+        env, expert = make_env(task, seed=0), make_expert(task, seed=1)
+        env.reset(seed=1)
+        expert.reset(env)
+        seen = []
+        for _ in range(400):
+            seen.append(expert.phase)
+            _, _, done, _ = env.step(expert.act(env))
+            if done:
+                break
+        assert [k for k, _ in itertools.groupby(seen)] == phases and set(seen) <= set(PHASES)

@@ -1,7 +1,9 @@
 """Batched evaluation on the arm tasks: Wilson intervals, experts through the evaluator, batched ==
-sequential for a deterministic agent, videos, and bad checkpoints."""
+sequential for a deterministic agent, an image policy's image history, videos, and bad checkpoints."""
 import json
+from collections import deque
 
+import numpy as np
 import pytest
 import torch
 
@@ -81,6 +83,63 @@ def test_a_real_policy_runs_batched_with_its_history(tmp_path):
     r2 = ev.evaluate(policy, "reach", episodes=3, seed=0, progress=False)
     assert r1["episode_lengths"] == r2["episode_lengths"]  # seeded sampling noise: reproducible
     assert r1["policy_calls"] == -(-max(r1["episode_lengths"]) // cfg.n_action_steps)
+
+
+class ImageTowardTarget(TowardTarget):
+    """TowardTarget with a camera: it keeps every image history it is given."""
+
+    def __init__(self):
+        super().__init__(To=2, Ta=8)
+        self.config = self.config.replace(image_shape=(3, 84, 84))
+        self.images = []
+
+    def predict_action(self, obs, generator=None, image=None):
+        self.images.append(image.clone())
+        return super().predict_action(obs, generator)
+
+
+def test_an_image_policy_sees_the_image_after_each_executed_action(monkeypatch):
+    """The in-process environments step a whole chunk before the agent observes it: the images of
+    the history are still the ones after each action (taken by PolicyAgent.watch, a LocalVecEnv hook).
+    The camera is a stand-in (rendering takes ~0.2 s here): an image that encodes the step and the joints."""
+    def image_obs(self):
+        img = np.zeros((3, 84, 84), np.uint8)
+        state = np.concatenate([[self.t], self.physics.data.qpos]).astype(np.float32)
+        img.flat[:4 * len(state)] = np.frombuffer(state.tobytes(), np.uint8)
+        return img
+
+    monkeypatch.setattr(arm.ArmEnv, "image_obs", image_obs)
+    env = arm.make_env("reach")
+    reference = ImageTowardTarget()
+    expected = []  # per seed, per call: the (To, 3, 84, 84) image history, by hand, one step at a time
+    for seed in (7, 8):
+        obs = env.reset(seed=seed)
+        history, images, calls, done = deque([obs] * 2, maxlen=2), deque([env.image_obs()] * 2, maxlen=2), [], False
+        while not done:
+            image = torch.as_tensor(np.stack(images))[None]
+            chunk = reference.predict_action(torch.as_tensor(np.stack(history))[None], image=image)[0].numpy()
+            calls.append(image[0])
+            for a in chunk:
+                obs, _, done, _ = env.step(a)
+                history.append(obs)
+                images.append(env.image_obs())
+                if done:
+                    break
+        expected.append(calls)
+    batched, seq = ImageTowardTarget(), ImageTowardTarget()
+    rb = ev.evaluate(batched, "reach", episodes=2, seed=7, progress=False, workers=2)
+    rs = ev.evaluate_sequential(seq, "reach", episodes=2, seed=7, progress=False)
+    assert rb["workers"] == 1 and rb["episode_lengths"] == rs["episode_lengths"] == [arm.MAX_STEPS] * 2
+    assert len(seq.images) == len(expected[0]) + len(expected[1])
+    assert all(torch.equal(a[0], b) for a, b in zip(seq.images, expected[0] + expected[1]))
+    assert all(torch.equal(a, torch.stack(b)) for a, b in zip(batched.images, zip(*expected)))
+    assert not torch.equal(expected[0][1][0], expected[0][1][1])  # the images do follow the steps
+
+
+def test_metaworld_videos_are_refused_naming_video_dir(tmp_path):
+    for fn in (ev.evaluate, ev.evaluate_sequential):
+        with pytest.raises(ValueError, match=r"video_dir: got .* for the MetaWorld task 'door-open', expected None"):
+            fn("expert", "door-open", 1, video_dir=tmp_path, progress=False)
 
 
 def test_video_of_the_first_episode(tmp_path):

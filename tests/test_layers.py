@@ -8,17 +8,16 @@ has no cycle.
 import ast
 from pathlib import Path
 
-import pytest
-
 PACKAGE = Path(__file__).resolve().parent.parent / "fdp_lite"
 
 # bottom to top; a module's layer is that of its first path part under fdp_lite/
 LAYERS = {
-    "core": {"__init__", "budget", "paths", "report", "diffusion", "normalizer", "nets"},
+    "core": {"__init__", "budget", "settings", "stats", "paths", "report", "diffusion", "normalizer", "nets"},
     "policies": {"policies", "checkpoint"},
-    "worlds and data": {"envs", "vecenv", "toy2d", "tasks2d", "data"},
-    "loops": {"train", "evaluate", "experiments", "policy2d", "adapt", "adapt_study", "component_study", "analysis",
-              "bench", "exercises", "train_modes_study"},
+    "worlds": {"envs", "vecenv", "toy2d", "tasks2d"},
+    "data": {"data"},  # demonstrations are collected from the worlds' experts: data above envs, never below
+    "loops": {"train", "evaluate", "pipeline", "policy2d", "adapt", "analysis", "bench", "exercises"},
+    "studies": {"studies"},
     "pictures": {"viz"},
     "face": {"cli", "course", "grade", "__main__"},
 }
@@ -133,26 +132,33 @@ def test_the_import_graph_has_no_cycle():
 
 
 def test_the_checks_can_fail(tmp_path, monkeypatch):
-    """A tiny package with an upward import and a cycle: both checks report them."""
+    """A tiny package with upward imports and a cycle: both checks report them."""
     pkg = tmp_path / "fdp_lite"
     (pkg / "envs").mkdir(parents=True)
+    (pkg / "data").mkdir()
     (pkg / "__init__.py").write_text("")
     (pkg / "budget.py").write_text("from .viz import x\n")  # core -> pictures: up
     (pkg / "viz.py").write_text("x = 1\n")
     (pkg / "envs" / "__init__.py").write_text("")
     (pkg / "envs" / "a.py").write_text("from . import b\n")
     (pkg / "envs" / "b.py").write_text("def f():\n    from .a import g\n")  # a -> b -> a, one of them lazy
+    (pkg / "envs" / "c.py").write_text("def f():\n    from ..data.demos import Demos\n")  # worlds -> data: up
+    (pkg / "data" / "__init__.py").write_text("")
+    (pkg / "data" / "demos.py").write_text("Demos = 1\n")
     monkeypatch.setattr(__import__(__name__), "PACKAGE", pkg)
     edges = graph()
     assert any("fdp_lite.budget (core) imports fdp_lite.viz (pictures)" in b for b in upward_imports(edges))
+    assert any("fdp_lite.envs.c (worlds) imports fdp_lite.data.demos (data)" in b for b in upward_imports(edges))
     assert any("fdp_lite.envs.a -> fdp_lite.envs.b -> fdp_lite.envs.a" in c for c in cycles(edges))
 
 
-@pytest.mark.parametrize("module", ["fdp_lite.data.windows", "fdp_lite.data.demos"])
-def test_windowing_needs_no_dm_control(module):
-    """The windows and the file format import without the arm tasks (dm_control)."""
+def test_light_imports_stay_light():
+    """The package, the suites, the data modules and the command line import without dm_control,
+    MetaWorld or (for the package, the suites and the command line) torch."""
     import subprocess
     import sys
 
-    code = f"import sys, {module}; sys.exit('dm_control' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+    code = ("import sys, fdp_lite, fdp_lite.envs, fdp_lite.cli; fdp_lite.envs.suites(); heavy = {'torch'} & set(sys.modules); "
+            "import fdp_lite.data; heavy |= {'dm_control', 'metaworld'} & set(sys.modules); sys.exit(str(heavy) if heavy else 0)")
+    result = subprocess.run([sys.executable, "-c", code], timeout=120, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

@@ -1,17 +1,101 @@
-"""The adaptation, component-count and demonstration-count studies (fast budget), and the expert's phases."""
-import itertools
+"""The studies (fdp_lite.studies) at the fast budget: every table complete, resumed without losing or
+redoing work, its checkpoints where the table says, and the same results on the local and the Ray
+executor."""
+import dataclasses
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
-from fdp_lite import adapt_study, component_study
-from fdp_lite.envs import PHASES, make_env, make_expert
+from fdp_lite import studies
+from fdp_lite.__main__ import main
+from fdp_lite.envs import suite
+from fdp_lite.studies import adaptation, adapt_tuning, components, multitask, recipe
+from fdp_lite.studies.table import ResultsTable
+
+TIMINGS = {"train_seconds", "eval_seconds", "checkpoint", "train_seconds_mean", "train_seconds_max"}
+
+
+def test_multitask_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
+    """A run killed after its first (policy, seed) pair loses nothing: the rerun skips that pair
+    (and says so), keeps its numbers, and runs the rest; a corrupted checkpoint is not trusted."""
+    out = tmp_path / "results" / "table.json"
+    env = {**os.environ, "FDP_BUILD_DIR": str(tmp_path / "build")}
+    code = (f"from fdp_lite.studies import multitask as m; "
+            f"m.reproduce('fast', 1, {str(out)!r}, policies=('dp', 'fdp'), jobs_at_once=1, progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True)
+    first = None
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None:
+            if out.exists():
+                rows = [r for p in json.loads(out.read_text())["policies"].values() for r in p["per_seed"]]
+                if rows:
+                    first = rows[0]
+                    break
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert first is not None, "the run wrote no (policy, seed) pair before the deadline"
+    table = json.loads(out.read_text())   # the file is whole (written atomically) after the kill
+    assert sum(len(p["per_seed"]) for p in table["policies"].values()) < 2
+
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    done = multitask.reproduce("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
+    printed = capsys.readouterr().out
+    kind = [k for k, p in table["policies"].items() if p["per_seed"]][0]
+    assert f"{kind} seed {first['seed']}" in printed.splitlines()[0] and "skipping" in printed
+    again = [r for r in done["policies"][kind]["per_seed"] if r["seed"] == first["seed"]][0]
+    assert again == first                                  # kept, not retrained
+    assert done["seeds_run"] == [0] and all(len(p["per_seed"]) == 1 for p in done["policies"].values())
+    assert done["wall_seconds"] > table["wall_seconds"]    # the killed run's seconds are kept in the total
+    other = "fdp" if kind == "dp" else "dp"
+    ckpt = tmp_path / "checkpoints" / "arm_multitask" / f"{other}_s0.pt"  # a table in results/: its checkpoints
+    ckpt.write_bytes(ckpt.read_bytes()[:100])
+    multitask.reproduce("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
+    assert f"skipping 1 (policy, seed) pairs already done: {kind} seed 0; 1 to run" in capsys.readouterr().out
+    assert studies.results_checkpoint(out, other, 0) == ckpt
+
+
+def test_metaworld_multitask_writes_per_task_intervals(tmp_path, monkeypatch):
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    two = {"window-close": "pretrain", "drawer-open": "pretrain"}  # two of the six tasks: the same code
+    monkeypatch.setattr(multitask, "get_suite", lambda name: dataclasses.replace(suite(name), tasks=two))
+    out = tmp_path / "results" / "metaworld_multitask.json"
+    table = multitask.reproduce("fast", 1, out, suite="metaworld", policies=("fdp",), progress=False)
+    saved = json.loads(out.read_text())
+    assert saved["experiment_id"] == "metaworld-multitask" and saved["tasks"] == list(two)
+    row = table["policies"]["fdp"]
+    assert set(row["tasks"]) == set(two) and all(len(v["ci95_pooled"]) == 2 for v in row["tasks"].values())
+    home = tmp_path / "checkpoints" / "metaworld_multitask" / "fdp_s0.pt"
+    assert home.exists() and studies.results_checkpoint(out, "fdp", 0) == home
+
+
+def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypatch):
+    """A rerun skips a row already done and keeps the rows scored from its model; the study's
+    models stay out of the table's folder when the table is in a results/ folder."""
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}},
+                                                "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm")}})
+    out = tmp_path / "results" / "recipe.json"
+    first = recipe.reproduce("fast", out, jobs_at_once=1, progress=False)
+    assert set(first["rows"]) == {"base", "DDPM-100 sampler"} and first["ranking"][0] in first["rows"]
+    assert first["rows"]["DDPM-100 sampler"]["eval_only_of"] == "base" and "50000" in first["validation"]
+    assert (tmp_path / "build" / "checkpoints" / "arm_recipe" / "base.pt").exists()
+    again = recipe.reproduce("fast", out, jobs_at_once=1)
+    assert "skipping 1 rows already done: base; 0 to run" in capsys.readouterr().out
+    assert again["rows"] == first["rows"]
 
 
 def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(adapt_study, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
+    monkeypatch.setattr(adaptation, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
     out = tmp_path / "adapt.json"
-    table = adapt_study.reproduce_adaptation("fast", seeds=1, out=out)
+    table = adaptation.reproduce("fast", seeds=1, out=out)  # from the committed multitask checkpoints
     assert set(table["rows"]) == {"dp/full/3", "fdp/new_module/3"} and set(table["pretrained"]) == {"dp"}
     full, new = table["rows"]["dp/full/3"], table["rows"]["fdp/new_module/3"]
     assert new["trainable_params"] < new["params"] and full["trainable_params"] == full["params"]
@@ -21,14 +105,35 @@ def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, cap
                    for v in [*r["new_tasks"].values(), *r["old_tasks"].values()])
     assert json.loads(out.read_text())["rows"] == table["rows"]
     capsys.readouterr()
-    again = adapt_study.reproduce_adaptation("fast", seeds=1, out=out)
+    again = adaptation.reproduce("fast", seeds=1, out=out)
     assert "0 jobs to run" in capsys.readouterr().out and again["rows"] == table["rows"]
 
 
-def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
-    from fdp_lite.__main__ import main
+def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
+    """The jobs it would run: every strategy each kind can take, on the paper's 10 demonstrations,
+    60 episodes per new task and 20 per old task, from the multitask table's checkpoints."""
+    pretrained = tmp_path / "results" / "metaworld_multitask.json"
+    pretrained.parent.mkdir()
+    ckpt = tmp_path / "ck.pt"
+    ckpt.write_bytes(b"")
+    rows = {k: {"per_seed": [{"seed": s, "checkpoint": str(ckpt)} for s in range(2)]} for k in ("dp", "sdp", "mode",
+                                                                                              "fdp")}
+    pretrained.write_text(json.dumps({"experiment_id": "metaworld-multitask", "policies": rows}))
+    planned = {}
+    monkeypatch.setattr(adaptation, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
+    adaptation.reproduce("course", 2, tmp_path / "results" / "metaworld_adaptation.json", "metaworld", pretrained,
+                         progress=False)
+    adapted = [j for j in planned.values() if j.strategy]
+    assert len(adapted) == 2 * 13 and len(planned) == 2 * (13 + 4)
+    assert {j.settings.demos for j in adapted} == {10} and {j.episodes for j in planned.values()} == {60}
+    assert {j.old_episodes for j in planned.values()} == {20} and {j.settings.steps for j in adapted} == {1000}
+    assert {j.new_tasks for j in planned.values()} == {("door-close", "drawer-close", "disassemble", "window-open")}
+    with pytest.raises(FileNotFoundError, match=r"reproduce metaworld-multitask --seeds 3"):
+        adaptation.reproduce("course", 3, tmp_path / "results" / "x.json", "metaworld", pretrained, progress=False)
 
-    monkeypatch.setattr(adapt_study, "TUNING", {**adapt_study.TUNING, "strategies": (("fdp", "router"),)})
+
+def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(adapt_tuning, "STUDY", {**adapt_tuning.STUDY, "strategies": (("fdp", "router"),)})
     out = tmp_path / "tune.json"
     assert main(["reproduce", "arm-adapt-tuning", "--budget", "fast", "--out", str(out)]) == 0
     table = json.loads(out.read_text())
@@ -38,48 +143,60 @@ def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkey
     assert "fdp/router/steps 10/lr 0.001" in printed and "choice: {" in printed
 
 
-def test_matched_width_matches_the_parameter_count():
-    from fdp_lite.envs import ACTION_SPACES, OBS_DIM
-    from fdp_lite.experiments import ARM_POLICY
-    from fdp_lite.policies import PolicyConfig, make_policy
-
-    sizes = dict(obs_dim=OBS_DIM, action_dim=ACTION_SPACES["joint"], n_obs_steps=2, horizon=16, n_action_steps=8)
-    target = make_policy("fdp", PolicyConfig(**sizes, **ARM_POLICY)).num_params()
-    for k in (2, 7):
-        w = component_study.matched_width(k, sizes, target)
-        n = make_policy("fdp", PolicyConfig(**sizes, **{**ARM_POLICY, "width": w, "num_components": k})).num_params()
-        assert abs(n - target) < 0.01 * target and (w > 128) == (k < 4)
-
-
 def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
-    monkeypatch.setattr(component_study, "COMPONENTS", (2, 4))
-    table = component_study.reproduce_arm_components("fast", out=tmp_path / "c.json")
+    monkeypatch.setattr(components, "COMPONENTS", (2, 4))
+    table = components.reproduce("fast", out=tmp_path / "c.json")
     assert set(table["rows"]) == {"K=2", "K=2, matched parameters", "K=4"}
     k2, m2 = table["rows"]["K=2"], table["rows"]["K=2, matched parameters"]
     assert k2["params"] < m2["params"] and k2["recipe_change"] == {"components": 2}
-    alone = table["component_alone"]["rows"]
-    assert set(alone) == {"component 0", "component 1", "component 2", "component 3", "composed"}
-    assert all(alone[k][t]["episodes"] == 3 for k in alone for t in table["tasks"])
+    assert m2["width"] % 2 == 0 and m2["recipe_change"]["width"] == m2["width"]
+    alone = table["component_alone"]
+    assert set(alone["rows"]) == {"component 0", "component 1", "component 2", "component 3", "composed"}
+    assert alone["episodes"] == 3 and all(alone["rows"][k][t]["episodes"] == 3 for k in alone["rows"]
+                                          for t in table["tasks"])
 
 
-def test_expert_phases_come_in_order():
-    for task, phases in (("cube-red", ["approach", "grasp", "carry", "place"]), ("reach", ["approach"])):
-        env, expert = make_env(task, seed=0), make_expert(task, seed=1)
-        env.reset(seed=1)
-        expert.reset(env)
-        seen = []
-        for _ in range(400):
-            seen.append(expert.phase)
-            _, _, done, _ = env.step(expert.act(env))
-            if done:
-                break
-        assert [k for k, _ in itertools.groupby(seen)] == phases and set(seen) <= set(PHASES)
+def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
+    """The same fast study on local processes and on a local Ray instance: the same table, but
+    for timings and checkpoint paths."""
+    pytest.importorskip("ray")
+    monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}, "2000 steps": dict(steps=2000)},
+                                                "eval_only": {}})
+    tables = {ex: recipe.reproduce("fast", tmp_path / ex / "r.json", executor=ex, progress=False)
+              for ex in ("local", "ray")}
+    strip = {name: {k: v for k, v in row.items() if k not in TIMINGS} for name, row in tables["local"]["rows"].items()}
+    assert strip == {name: {k: v for k, v in row.items() if k not in TIMINGS}
+                     for name, row in tables["ray"]["rows"].items()}
+    assert all(row["checkpoint"].startswith(str(tmp_path / "ray")) or "ray" in row["checkpoint"]
+               for row in tables["ray"]["rows"].values())
+
+
+def test_a_results_table_keeps_its_wall_time_and_places_checkpoints(tmp_path, monkeypatch):
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    table = ResultsTable(tmp_path / "data" / "results" / "x.json", "arm-multitask", "fast")
+    table.header(rows={})
+    first = table.write()["wall_seconds"]
+    again = ResultsTable(tmp_path / "data" / "results" / "x.json", "arm-multitask", "fast")
+    assert again.old["wall_seconds"] == first and again._seconds_before == first
+    assert ResultsTable(again.path, "arm-multitask", "course").old == {}  # another budget: not resumed
+    assert again.checkpoint("a.pt", keep=True) == tmp_path / "data" / "checkpoints" / "arm_multitask" / "a.pt"
+    assert again.checkpoint("a.pt") == tmp_path / "build" / "checkpoints" / "arm_multitask" / "a.pt"
+    elsewhere = ResultsTable(tmp_path / "mine" / "x.json", "arm-multitask", "fast")
+    assert elsewhere.checkpoint("a.pt", keep=True) == elsewhere.checkpoint("a.pt") == tmp_path / "mine" / "a.pt"
 
 
 @pytest.mark.parametrize("experiment", ["arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos"])
-def test_reproduce_knows_the_new_experiments(experiment, capsys):
-    from fdp_lite.__main__ import main
-
+def test_reproduce_rejects_bad_flags(experiment, capsys):
     with pytest.raises(SystemExit) as err:
         main(["reproduce", experiment, "--seeds", "0"])
     assert err.value.code == 2 and "--seeds: got 0" in capsys.readouterr().err
+
+
+def test_every_experiment_has_a_study_and_bad_names_are_refused():
+    for experiment in studies.EXPERIMENTS:
+        module = studies.study(experiment)
+        assert callable(module.reproduce) and callable(module.lines)
+    with pytest.raises(ValueError, match=r"experiment: got 'arm-everything', expected one of arm-multitask"):
+        studies.study("arm-everything")
+    with pytest.raises(ValueError, match=r"executor: got 'dask', expected one of local, ray"):
+        studies.runner.run_jobs({"a": None}, print, executor="dask")

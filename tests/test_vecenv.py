@@ -1,8 +1,13 @@
 """Environments stepped in worker processes (fdp_lite.vecenv): the evaluator gives the same results
-with workers=2 as in one process (the same observation batches reach the policy), worker errors and
-deaths are raised in the main process instead of hanging, and bad `workers` are usage errors."""
+with workers=2 as in one process (the same observation batches reach the policy; VecEnv and the
+in-process LocalVecEnv answer alike), the suite is resolved once and passed down, the workers import
+no torch and need no main guard, worker errors and deaths are raised in the main process instead of
+hanging, and bad `workers` are usage errors."""
 import os
 import signal
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -10,7 +15,7 @@ import torch
 
 from fdp_lite import evaluate as ev
 from fdp_lite import vecenv
-from fdp_lite.envs import OBS_LAYOUT
+from fdp_lite.envs import OBS_LAYOUT, suite
 from fdp_lite.policies import PolicyConfig, make_policy
 
 
@@ -112,6 +117,89 @@ def test_episodes_that_end_mid_chunk_drop_out_alike(no_hang):
         assert two[k] == one[k], k
     assert [len(o) for o in rec2.obs] == [len(o) for o in rec1.obs]  # the batch shrinks as episodes end
     assert all(torch.equal(a, b) for a, b in zip(rec1.obs, rec2.obs))
+
+
+def test_the_in_process_and_worker_vec_envs_answer_alike(no_hang):
+    """LocalVecEnv and VecEnv: the same reset / step_chunks answers, and `_run` gives the same results
+    (and the same observation batches to the policy) on either."""
+    with vecenv.VecEnv("reach", 3, "ee", workers=2) as far:
+        near = vecenv.LocalVecEnv(ev.env_pool("reach", 3, "ee"))
+        assert (near.task, near.n, near.obs_dim, near.action_dim) == (far.task, far.n, far.obs_dim, far.action_dim)
+        seeds = {0: 4, 2: 6, 1: 5}
+        a, b = near.reset(seeds), far.reset(seeds)
+        assert set(a) == set(b) == {0, 1, 2} and all(np.array_equal(a[i], b[i]) for i in a)
+        chunks = {i: np.tile(np.r_[a[i][OBS_LAYOUT["marker"]][1:], 0.0, -1.0], (4, 1)) for i in (2, 0)}
+        a, b = near.step_chunks(chunks), far.step_chunks(chunks)
+        assert list(a) == [2, 0]  # in the order given
+        for i in chunks:
+            assert a[i][1:] == b[i][1:] and len(a[i][0]) == len(b[i][0]) == 4
+            assert all(np.array_equal(x, y) and x.dtype == y.dtype == np.float32 for x, y in zip(a[i][0], b[i][0]))
+        runs = []
+        for vec in (near, far):
+            rec = Recording(ReachMarker())
+            plan = ev._Plan(seed=11, n=3, at_once=3)
+            runs.append((ev._run(ev.PolicyAgent(rec, seed=0, suite=suite("arm")), vec, plan), rec))
+        (one, rec1), (two, rec2) = runs
+        assert one["workers"] == 1 and two["workers"] == 2 and one["success"] == [True] * 3
+        timing = ("seconds", "agent_seconds", "workers")
+        assert {k: v for k, v in one.items() if k not in timing} == {k: v for k, v in two.items() if k not in timing}
+        assert len(rec1.obs) == len(rec2.obs) and all(torch.equal(x, y) for x, y in zip(rec1.obs, rec2.obs))
+
+
+def test_a_local_vec_env_may_share_one_environment_between_ids_played_in_turn():
+    env = ev.env_pool("reach", 1)[0]
+    vec = vecenv.LocalVecEnv(dict.fromkeys(range(3), env))
+    assert vec.n == 3 and vec.envs[2] is env and set(vec.reset({1: 0})) == {1}
+    with pytest.raises(ValueError, match=r"environment ids: got \[0, 2\], ids that share one environment"):
+        vec.reset({0: 0, 2: 1})
+    with pytest.raises(ValueError, match=r"environment id: got 3, expected one of \[0, 3\)"):
+        vec.step_chunks({3: np.zeros((1, 7))})
+    frames = []
+    vec = vecenv.LocalVecEnv([env], hooks=[lambda i, e: frames.append((i, e.t))])
+    vec.reset({0: 0})
+    vec.step_chunks({0: np.zeros((3, 7), np.float32)})
+    assert frames == [(0, 0), (0, 1), (0, 2), (0, 3)]  # after the reset and after each executed action
+    vec.close()
+    with pytest.raises(RuntimeError, match="used after close"):
+        vec.reset({0: 0})
+
+
+def test_the_suite_is_resolved_once_and_passed_down(monkeypatch, no_hang):
+    arm = suite("arm")
+
+    def no(task):
+        raise AssertionError(f"the suite of {task!r} derived again below evaluate")
+
+    monkeypatch.setattr(ev, "suite_of_task", no)
+    monkeypatch.setattr(vecenv, "suite_of_task", no)
+    for workers in (1, 2):
+        r = ev.evaluate(ReachMarker(), "reach", episodes=2, seed=11, progress=False, workers=workers, suite=arm)
+        assert r["workers"] == workers and r["success"] == [True, True]
+    assert ev.evaluate_sequential("expert", "reach", 1, seed=0, progress=False, suite="arm")["successes"] == 1
+    with vecenv.VecEnv("reach", 1, workers=1, suite=arm) as vec:
+        assert vec.suite is arm and vec.reset({0: 3})[0].shape == (55,)
+    with pytest.raises(ValueError, match=r"task: got 'reach', expected a MetaWorld task: door-open"):
+        ev.evaluate("expert", "reach", 1, progress=False, suite="metaworld")
+
+
+def test_workers_import_no_torch_and_scripts_need_no_main_guard(tmp_path):
+    """A fresh process imports fdp_lite.vecenv and fdp_lite.envs without torch; a script that starts
+    workers at top level (no `if __name__ == "__main__":`) runs once, and its workers import no torch."""
+    check = "import sys, fdp_lite.vecenv, fdp_lite.envs; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False"]
+    script = tmp_path / "no_guard.py"
+    script.write_text(textwrap.dedent("""
+        import torch
+        from fdp_lite.vecenv import VecEnv
+        print("script ran")
+        with VecEnv("reach", 2, workers=2) as vec:
+            print([w["torch_imported"] for w in vec.info()])
+    """))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["script ran", "[False, False]"]
 
 
 def test_experts_step_in_process():

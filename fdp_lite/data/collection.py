@@ -1,11 +1,12 @@
-"""Collecting demonstrations from the scripted experts (`collect`, one episode: `record_episode`)."""
+"""Collecting demonstrations from a suite's scripted experts (`collect`, one episode: `record_episode`),
+for every suite: the arm tasks' and MetaWorld's experts go through the same loop."""
 import time
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..envs import OBS_LAYOUT, check_task, make_env, make_expert
+from ..envs import resolve
 from .demos import Demos, save_demos
 
 
@@ -25,8 +26,7 @@ def record_episode(env, expert, seed, settle_steps=0):
         o.append(np.asarray(obs, np.float32))
         a.append(action)
         ee.append(np.asarray(env.ee_pos(), np.float32))
-        pos, yaw = env.hand_pose(action[:6])  # the same target as an end-effector pose
-        ea.append(np.r_[pos, yaw, action[6]].astype(np.float32))
+        ea.append(env.ee_action(action))  # the same action as an end-effector target (arm tasks)
         obs, ok, done_now, _ = env.step(action)
         if not done:
             success, done = ok, done_now
@@ -35,39 +35,46 @@ def record_episode(env, expert, seed, settle_steps=0):
             "mode": int(getattr(expert, "mode", 0)), "seed": int(seed), "length": len(o)}
 
 
-def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0):
-    """Record `episodes` expert episodes of `task` (env seeds seed .. seed+episodes-1), keep the
-    successful ones, write them to `out` (.npz) if given. Returns a summary dict (the Demos under
-    the key "demos", not part of the printed summary). `settle_steps`: see `record_episode`."""
-    check_task(task)
-    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
-        raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ValueError(f"seed: got {seed!r}, expected an integer >= 0")
+def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0, max_tries=None):
+    """Record expert episodes of `task` (an arm or a MetaWorld task) from env seeds seed, seed+1, ...
+    and keep the successful ones; write them to `out` (.npz) if given. Returns a summary dict (the
+    Demos under the key "demos", not part of the printed summary). `settle_steps`: see `record_episode`.
+
+    How many tries: the arm tasks try exactly `episodes` seeds (an expert that never succeeds is a
+    RuntimeError when `out` is given: nothing to write); MetaWorld's suite (`collect_until`) tries
+    until `episodes` episodes succeeded, at most `max_tries` (default 2 x episodes), else a ValueError."""
+    suite, _ = resolve([task])
+    for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name}: got {value!r}, expected an integer >= {low}")
     if out is not None and Path(out).suffix != ".npz":
         raise ValueError(f"out: got {str(out)!r}, expected a path ending in .npz")
+    max_tries = (2 * episodes if max_tries is None else max_tries) if suite.collect_until else episodes
     start = time.perf_counter()
-    env = make_env(task, seed=seed)
-    kept, lengths_all = [], []
-    bar = tqdm(range(seed, seed + episodes), desc=f"collect {task}", disable=not progress, mininterval=1.0)
-    for s in bar:
-        ep = record_episode(env, make_expert(task, seed=s), s, settle_steps)
-        lengths_all.append(ep["length"])
+    env = suite.make_env(task, seed=seed)
+    kept, tried = [], 0
+    bar = tqdm(total=episodes, desc=f"collect {task}", disable=not progress, mininterval=1.0)
+    while tried < max_tries and (len(kept) < episodes or not suite.collect_until):
+        s = seed + tried
+        tried += 1
+        ep = record_episode(env, suite.make_expert(task, seed=s), s, settle_steps)
         if ep["success"]:
             kept.append(ep)
-        bar.set_postfix(success=f"{len(kept)}/{len(lengths_all)}", refresh=False)
-    seconds = time.perf_counter() - start
-    summary = {"task": task, "episodes_tried": episodes, "successes": len(kept),
-               "expert_success_rate": len(kept) / episodes,
+        bar.update(1 if ep["success"] or not suite.collect_until else 0)
+        bar.set_postfix(success=f"{len(kept)}/{tried}", refresh=False)
+    bar.close()
+    if suite.collect_until and len(kept) < episodes:
+        raise ValueError(f"collect {task}: the expert succeeded in {len(kept)} of {tried} episodes (seeds {seed}.."
+                         f"{seed + tried - 1}), expected {episodes} successful ones within max_tries={max_tries}")
+    summary = {"task": task, "episodes_tried": tried, "successes": len(kept), "expert_success_rate": len(kept) / tried,
                "transitions": int(sum(e["length"] for e in kept)),
                "mean_length": float(np.mean([e["length"] for e in kept])) if kept else None,
                "modes": {str(m): sum(e["mode"] == m for e in kept) for m in sorted({e["mode"] for e in kept})},
-               "seed": seed, "seconds": round(seconds, 2), "out": None}
+               "seed": seed, "seconds": round(time.perf_counter() - start, 2), "out": None}
     demos = None
     if kept:
-        layout = {k: [v.start, v.stop] for k, v in OBS_LAYOUT.items()}
-        meta = {"obs_layout": layout, "control_dt": float(env.control_dt), "max_steps": int(env.max_steps),
-                "settle_steps": int(settle_steps),
+        meta = {"suite": suite.name, **suite.demo_metadata(), "control_dt": float(env.control_dt),
+                "max_steps": int(env.max_steps), "settle_steps": int(settle_steps),
                 "collected": {k: summary[k] for k in ("task", "episodes_tried", "successes", "seed", "seconds")}}
         demos = Demos(obs=np.concatenate([e["obs"] for e in kept]), action=np.concatenate([e["action"] for e in kept]),
                       ee_pos=np.concatenate([e["ee_pos"] for e in kept]),

@@ -7,8 +7,9 @@ All episodes of one file are concatenated along time; `episode_ends` marks the b
     format          str      "fdp_lite.demos"
     format_version  int      FORMAT_VERSION (1)
     obs             (T, Do)  float32  the state observation *before* each action
-    action          (T, Da)  float32  the expert's action at that step (6 absolute arm joint
-                                      targets + 1 gripper command in [-1, 1])
+    action          (T, Da)  float32  the expert's action at that step, in the suite's default action
+                                      space (arm: 6 absolute joint targets + 1 gripper command in
+                                      [-1, 1]; MetaWorld: hand move (3) + gripper)
     ee_pos          (T, 3)   float32  the pinch site's position at that step (for drawing paths)
     ee_action       (T, 5)   float32  the same action as an end-effector target ("ee" action space):
                                       pinch position and hand yaw that the joint targets put the
@@ -17,9 +18,11 @@ All episodes of one file are concatenated along time; `episode_ends` marks the b
     task            (E,)     str      the task of each episode
     mode            (E,)     int64    which mode the expert took in each episode (0 for unimodal tasks)
     seed            (E,)     int64    the environment seed of each episode (replay it with the same seed)
-    metadata        str      JSON: obs_dim, action_dim, obs_layout (name -> [start, stop) of the state
-                             vector), control_dt, max_steps, and how it was collected (episodes
-                             tried, successes, first seed, seconds)
+    metadata        str      JSON: suite (the Suite's name; absent in older files: arm), obs_dim,
+                             action_dim, control_dt, max_steps, settle_steps, what the suite records
+                             (arm: obs_layout, name -> [start, stop) of the state vector; MetaWorld:
+                             variations_per_seed_block), and how it was collected (episodes tried,
+                             successes, first seed, seconds)
 
 Only successful episodes are stored. Strings are stored as numpy unicode arrays, so the file
 loads with `allow_pickle=False`.
@@ -30,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..envs import suite
 from ..paths import replace_atomically
 
 FORMAT = "fdp_lite.demos"
@@ -91,21 +95,16 @@ class Demos:
     def episode_lengths(self):
         return self.episode_ends - self.episode_starts
 
-    def actions(self, action_space="joint"):
-        """The actions (T, Da) in one action space: arm "joint" (`action`) or "ee" (`ee_action`), or
-        MetaWorld's "delta" (`action`: hand position change + gripper)."""
-        where = self.path or "these demos"
-        if self.metadata.get("suite") == "metaworld":
-            if action_space != "delta":
-                raise ValueError(f"action_space: got {action_space!r} for {where}, of the MetaWorld suite: expected "
-                                 f"delta")
+    def actions(self, action_space=None):
+        """The actions (T, Da) in one of the suite's action spaces (None: its default): arm "joint"
+        (`action`) or "ee" (`ee_action`), or MetaWorld's "delta" (`action`: hand move + gripper)."""
+        s = suite(self.metadata.get("suite", "arm"))  # files from before the suite was recorded: arm
+        if action_space is not None and action_space not in s.action_spaces:
+            raise ValueError(f"action_space: got {action_space!r} for {self.path or 'these demos'}, of the {s.title} "
+                             f"suite: expected one of {', '.join(s.action_spaces)}")
+        action_space = s.check_action_space(action_space)
+        if action_space == next(iter(s.action_spaces)):
             return self.action
-        if action_space == "delta":
-            raise ValueError(f"action_space: got 'delta' for {where}, of the arm suite: expected joint or ee")
-        if action_space == "joint":
-            return self.action
-        if action_space != "ee":
-            raise ValueError(f"action_space: got {action_space!r}, expected 'joint', 'ee' or 'delta'")
         if not np.isfinite(self.ee_action).all():
             raise ValueError(f"action_space: got 'ee', but {self.path or 'these demos'} hold no end-effector "
                              f"actions (collected before they were recorded): collect them again")
@@ -119,11 +118,6 @@ class Demos:
         return {"obs": self.obs[a:b], "action": self.action[a:b], "ee_pos": self.ee_pos[a:b],
                 "ee_action": self.ee_action[a:b], "task": str(self.tasks[i]), "mode": int(self.modes[i]),
                 "seed": int(self.seeds[i])}
-
-    def select(self, tasks):
-        """Only the episodes of these tasks (a name or a list of names)."""
-        tasks = [tasks] if isinstance(tasks, str) else list(tasks)
-        return self.subset([i for i in range(self.n_episodes) if self.tasks[i] in tasks])
 
     def subset(self, episodes):
         """A Demos of only these episodes (indices, in the given order)."""

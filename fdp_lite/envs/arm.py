@@ -38,24 +38,18 @@ One scene family, one observation and action layout for every task (see `registr
   released, or the pinch site within 2.5 cm of the reach point); an episode ends on success or
   after `max_steps` control steps.
 """
-import os
+import mujoco
+import numpy as np
+from dm_control import mjcf
+from dm_control.entities.manipulators import kinova
+from dm_control.manipulation.shared import arenas
+from dm_control.utils.inverse_kinematics import qpos_from_site_pose
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from dm_control import mjcf  # noqa: E402
-from dm_control.entities.manipulators import kinova  # noqa: E402
-from dm_control.manipulation.shared import arenas  # noqa: E402
-from dm_control.utils.inverse_kinematics import qpos_from_site_pose  # noqa: E402
-
-from .registry import check_task  # noqa: E402
+from .registry import ACTION_DIM, ACTION_SPACES, OBS_DIM, OBS_LAYOUT, check_task  # noqa: F401
 
 CONTROL_DT = 0.04          # seconds per control step
 PHYSICS_DT = 0.004         # physics timestep (10 substeps per control step)
 MAX_STEPS = 250            # control steps per episode (10 s)
-ACTION_DIM = 7             # the "joint" action space; see ACTION_SPACES
-ACTION_SPACES = {"joint": 7, "ee": 5}
 IK_ITERS = 3               # damped-least-squares iterations per control step ("ee" actions)
 IK_DAMPING = 0.05
 IK_ROT_WEIGHT = 0.3        # metres per radian of orientation error, in the IK's error vector
@@ -68,23 +62,6 @@ KP = 10.0                  # P gain from joint-position error (rad) to joint vel
 FINGER_SPEED = 5.0         # finger velocity at |gripper command| = 1 (the actuators' limit)
 ABSENT_POS = np.array([0.0, 0.0, -0.1])
 
-OBS_LAYOUT = {
-    "arm_qpos": slice(0, 6),
-    "hand_qpos": slice(6, 9),
-    "pinch_pos": slice(9, 12),
-    "hand_yaw": slice(12, 13),
-    "red": slice(13, 19),
-    "blue": slice(19, 25),
-    "pad": slice(25, 32),
-    "pedestal": slice(32, 36),
-    "marker": slice(36, 40),
-    "rel_red": slice(40, 43),
-    "rel_blue": slice(43, 46),
-    "rel_pad": slice(46, 49),
-    "rel_pedestal": slice(49, 52),
-    "rel_marker": slice(52, 55),
-}
-OBS_DIM = 55
 OBJECT_SLOTS = ("red", "blue", "pad", "pedestal", "marker")
 
 PAD_RGB = {"cube-red": (1, 0, 0), "cube-blue": (0, 0, 1)}
@@ -168,6 +145,17 @@ class ArmEnv:
     control_dt = CONTROL_DT
     max_steps = MAX_STEPS
     OBS_LAYOUT = OBS_LAYOUT
+    suite = "arm"
+
+    @property
+    def model(self):
+        """The MuJoCo model (mujoco.MjModel), for drawing the scene (fdp_lite.viz)."""
+        return self._m
+
+    @property
+    def data(self):
+        """The MuJoCo state (mujoco.MjData)."""
+        return self._d
 
     def __init__(self, name, seed=None, action_space="joint"):
         self.name = check_task(name)
@@ -263,6 +251,12 @@ class ArmEnv:
         d.qpos[self._arm_q] = arm_q
         mujoco.mj_kinematics(self._m, d)
         return d.site_xpos[self._pinch].copy(), yaw_of(d.site_xmat[self._pinch])
+
+    def ee_action(self, action):
+        """A joint-space action (7,) as the end-effector target it puts the hand at (5,): pinch
+        position and hand yaw (forward kinematics of the joint targets), gripper command."""
+        pos, yaw = self.hand_pose(np.asarray(action)[:6])
+        return np.r_[pos, yaw, np.asarray(action)[6]].astype(np.float32)
 
     def hand_path(self, actions):
         """The pinch-site positions (T, 3) that a sequence of actions (T, action_dim) asks for:

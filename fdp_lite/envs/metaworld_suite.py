@@ -3,7 +3,7 @@
     env = MetaWorldEnv("door-open")                  # reset(seed) -> obs (39,)
     obs = env.reset(seed=0)                          # step(a (4,)) -> (obs, success, done, info)
     expert = MetaWorldExpert("door-open")            # MetaWorld's scripted policy: expert.act(env)
-    summary = collect_metaworld("door-open", 25)     # 25 successful expert episodes, as Demos
+    METAWORLD                                        # the suite: tasks, budgets, recipe (fdp_lite.envs.Suite)
 
 Tasks: the paper's six multitask tasks (MULTITASK) and four adaptation tasks (ADAPT), by their
 MetaWorld names without the "-v3" suffix. Each task is one MetaWorld v3 environment from `MT1`.
@@ -23,11 +23,12 @@ the same kind of number for every task, not a code naming the task.
 Actions (4): the hand's position change (3) and the gripper command (1), in [-1, 1]. An episode
 ends at success (`info["success"]`) or after MAX_STEPS steps (MetaWorld's own max_path_length).
 """
-import time
 import warnings
-from pathlib import Path
 
 import numpy as np
+
+from ..settings import Recipe
+from .suite import Suite
 
 MULTITASK = ("door-open", "drawer-open", "assembly", "window-close", "peg-insert-side", "hammer")
 ADAPT = ("door-close", "drawer-close", "disassemble", "window-open")
@@ -41,18 +42,6 @@ EXPERTS = {"door-open": "SawyerDoorOpenV3Policy", "drawer-open": "SawyerDrawerOp
 OBS_DIM, ACTION_DIM = 39, 4
 VARIATIONS = 50  # the Task objects MetaWorld's MT1 makes per seed
 MAX_STEPS = 500  # MetaWorld v3's max_path_length for these tasks
-
-
-def check_metaworld_task(name):
-    """Return `name` if it is one of the suite's MetaWorld tasks, else a ValueError listing them."""
-    if name not in TASKS:
-        raise ValueError(f"task: got {name!r}, expected a MetaWorld task: {', '.join(TASKS)}")
-    return name
-
-
-def split_of(name):
-    """'pretrain' for the multitask tasks, 'adapt' for the adaptation tasks."""
-    return "pretrain" if check_metaworld_task(name) in MULTITASK else "adapt"
 
 
 _BENCHMARKS = {}
@@ -80,7 +69,7 @@ class MetaWorldEnv:
     obs_dim, action_dim, max_steps, action_space, suite = OBS_DIM, ACTION_DIM, MAX_STEPS, "delta", "metaworld"
 
     def __init__(self, name):
-        self.name = check_metaworld_task(name)
+        self.name = METAWORLD.check_task(name)
         self._env = _mt1(name, 0).train_classes[f"{name}-v3"]()  # the task's environment class (~0.15 s)
         self.t, self.success, self.obs, self.variation = 0, False, None, None
 
@@ -111,6 +100,11 @@ class MetaWorldEnv:
     def ee_pos(self):
         """The hand's position (3,), from the observation."""
         return self.obs[:3].copy()
+
+    def ee_action(self, action):
+        """An action as an end-effector target (5,): MetaWorld's actions are hand moves already, so
+        none (NaN; a demonstration file stores it for the arm tasks' "ee" action space)."""
+        return np.full(5, np.nan, np.float32)
 
     def observation(self):
         """The current observation (39,), as reset / step returned it."""
@@ -149,7 +143,7 @@ class MetaWorldExpert:
     def __init__(self, name):
         import metaworld.policies as policies
 
-        self.name = check_metaworld_task(name)
+        self.name = METAWORLD.check_task(name)
         self.policy = getattr(policies, EXPERTS[name])()
         self.phase, self.mode = "scripted", 0
 
@@ -162,56 +156,58 @@ class MetaWorldExpert:
             return np.clip(self.policy.get_action(env.obs), -1.0, 1.0).astype(np.float32)
 
 
-def collect_metaworld(task, episodes, seed=0, out=None, max_tries=None, progress=True):
-    """`episodes` successful expert episodes of `task`, trying env seeds seed, seed+1, ... and
-    keeping only the successful ones, at most `max_tries` tries (default 2 × episodes): a ValueError
-    if the expert cannot produce that many. Writes them to `out` (.npz, `fdp_lite.data` format) if
-    given. Returns a summary with the expert's own success rate (the Demos under "demos")."""
-    from tqdm.auto import tqdm
+# MetaWorld's actions are relative already (the hand's position change), so "delta" is its one action
+# representation; the arm recipe's other choices carry over (x0 prediction, task-balanced windows);
+# no steps past success (a MetaWorld episode ends at success). Checked on validation seeds by
+# `reproduce metaworld-recipe`.
+RECIPE = Recipe(prediction="sample", action="delta", obs="all", gripper="raw", balance=True, settle=0)
+RECIPE_REASON = "the arm recipe's choices where they apply; see data/results/metaworld_recipe.json"
 
-    from ..data.demos import Demos, save_demos
+# The paper's demonstration counts (25 per multitask task, 10 per adaptation task) and evaluation
+# episodes (40 per multitask task, 60 per adaptation task); steps and batch as the arm course row. The
+# paper does not print its training length; the full row trains 4x longer at twice the batch, for a GPU.
+BUDGET = {
+    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=1, val_points=2),  # an untrained policy runs 500 steps
+    "course": dict(demos=25, steps=12000, batch=128, eval_episodes=40, val_points=16),
+    "full": dict(demos=25, steps=50000, batch=256, eval_episodes=40, val_points=25),
+}
+# The course row is the arm suite's choice; `reproduce metaworld-adapt-tuning` on MetaWorld's validation seeds
+# (data/results/metaworld_adapt_tuning.json) picked the same: 1000 steps at lr 1e-3 (mean new-task success
+# 0.958 over FDP new module, FDP full, DP full; 3000 steps at 1e-3: 0.929; at 1e-4: 0.746 and 0.850).
+ADAPT_BUDGET = {
+    "fast": dict(steps=20, batch=32, lr=1e-3, val_points=2),
+    "course": dict(steps=1000, batch=128, lr=1e-3, val_points=10),
+    "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
+}
+# the adaptation study: the paper's 10 demonstrations and 60 episodes per new task; the old tasks'
+# forgetting, beyond the paper, on 20
+ADAPTATION = {"fast": dict(demos=(3,), episodes=3, old_episodes=2),
+              "course": dict(demos=(10,), episodes=60, old_episodes=20),
+              "full": dict(demos=(10,), episodes=60, old_episodes=40)}
 
-    check_metaworld_task(task)
-    for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"{name}: got {value!r}, expected an integer >= {low}")
-    max_tries = 2 * episodes if max_tries is None else max_tries
-    if out is not None and Path(out).suffix != ".npz":
-        raise ValueError(f"out: got {str(out)!r}, expected a path ending in .npz")
-    start = time.perf_counter()
-    env, expert = MetaWorldEnv(task), MetaWorldExpert(task)
-    kept, tried = [], 0
-    bar = tqdm(total=episodes, desc=f"collect {task}", disable=not progress, mininterval=1.0)
-    while len(kept) < episodes and tried < max_tries:
-        s = seed + tried
-        tried += 1
-        obs, done, o, a, ee = env.reset(seed=s), False, [], [], []
-        while not done:
-            action = expert.act(env)
-            o.append(obs)
-            a.append(action)
-            ee.append(env.ee_pos())
-            obs, ok, done, _ = env.step(action)
-        if ok:
-            kept.append({"obs": np.stack(o), "action": np.stack(a), "ee_pos": np.stack(ee), "seed": s})
-            bar.update(1)
-    bar.close()
-    if len(kept) < episodes:
-        raise ValueError(f"collect {task}: the expert succeeded in {len(kept)} of {tried} episodes (seeds {seed}.."
-                         f"{seed + tried - 1}), expected {episodes} successful ones within max_tries={max_tries}")
-    summary = {"task": task, "episodes_tried": tried, "successes": len(kept), "expert_success_rate": len(kept) / tried,
-               "transitions": int(sum(len(e["obs"]) for e in kept)),
-               "mean_length": float(np.mean([len(e["obs"]) for e in kept])), "seed": seed,
-               "modes": {0: len(kept)},  # one expert mode (the arm tasks' summary counts several)
-               "seconds": round(time.perf_counter() - start, 2), "out": None}
-    meta = {"suite": "metaworld", "max_steps": MAX_STEPS, "variations_per_seed_block": VARIATIONS,
-            "collected": {k: summary[k] for k in ("task", "episodes_tried", "successes", "seed", "seconds")}}
-    demos = Demos(obs=np.concatenate([e["obs"] for e in kept]), action=np.concatenate([e["action"] for e in kept]),
-                  ee_pos=np.concatenate([e["ee_pos"] for e in kept]),
-                  episode_ends=np.cumsum([len(e["obs"]) for e in kept]), tasks=[task] * len(kept),
-                  modes=[0] * len(kept), seeds=[e["seed"] for e in kept], metadata=meta)
-    if out is not None:
-        demos.path = str(save_demos(demos, out))
-        summary["out"] = demos.path
-    summary["demos"] = demos
-    return summary
+
+class MetaWorldSuite(Suite):
+    def make_env(self, task, action_space=None, seed=None):
+        self.check_action_space(action_space)
+        return MetaWorldEnv(task)
+
+    def make_expert(self, task, seed=None):
+        return MetaWorldExpert(task)
+
+    def policy_fields(self, recipe, obs_dim):
+        r = self.check_recipe(recipe)
+        if r.obs != "all":
+            raise ValueError(f"recipe obs: got {r.obs!r} for the MetaWorld suite, expected 'all'")
+        return dict(prediction=r.prediction, action_space="delta", action_relative_to=(),
+                    binary_action_dims=(ACTION_DIM - 1,) if r.gripper == "binary" else (), obs_indices=())
+
+    def demo_metadata(self):
+        return {"variations_per_seed_block": VARIATIONS}
+
+
+METAWORLD = MetaWorldSuite(
+    name="metaworld", title="MetaWorld", tasks={**dict.fromkeys(MULTITASK, "pretrain"), **dict.fromkeys(ADAPT, "adapt")},
+    obs_dim=OBS_DIM, action_spaces={"delta": ACTION_DIM}, recipe=RECIPE, recipe_reason=RECIPE_REASON,
+    recipe_actions=("delta",), budget=BUDGET, adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION,
+    multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
+    camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True)

@@ -1,4 +1,5 @@
-"""The arm-task registry: names, splits (pretrain / adapt) and one-line descriptions.
+"""The arm-task registry: names, splits (pretrain / adapt), one-line descriptions, and the observation
+layout and action sizes every task shares (no dm_control needed).
 
 Six tasks share one scene family (a Kinova Jaco arm and hand at a table, as dm_control ships
 them) and one observation / action layout, so one multitask policy can serve all of them with
@@ -27,6 +28,27 @@ TASKS = {
 }
 
 SPLITS = ("pretrain", "adapt")
+
+# the observation every task shares (55 numbers; fdp_lite.envs.arm explains each) and the action spaces
+OBS_LAYOUT = {
+    "arm_qpos": slice(0, 6),
+    "hand_qpos": slice(6, 9),
+    "pinch_pos": slice(9, 12),
+    "hand_yaw": slice(12, 13),
+    "red": slice(13, 19),
+    "blue": slice(19, 25),
+    "pad": slice(25, 32),
+    "pedestal": slice(32, 36),
+    "marker": slice(36, 40),
+    "rel_red": slice(40, 43),
+    "rel_blue": slice(43, 46),
+    "rel_pad": slice(46, 49),
+    "rel_pedestal": slice(49, 52),
+    "rel_marker": slice(52, 55),
+}
+OBS_DIM = 55
+ACTION_SPACES = {"joint": 7, "ee": 5}  # absolute joint targets + gripper; end-effector target + gripper
+ACTION_DIM = ACTION_SPACES["joint"]
 
 
 def task_names(split=None):

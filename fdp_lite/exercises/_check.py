@@ -30,8 +30,8 @@ class ExerciseError(AssertionError):
     """The learner's answer disagrees with the reference; the message says how."""
 
 
-def passed(name, detail=""):
-    """The success detail a strict check returns (printed by the notebook wrapper)."""
+def passed(detail=""):
+    """The success detail a strict check returns (printed by the notebook wrapper after 'passed')."""
     return detail
 
 

@@ -76,7 +76,7 @@ def check_window_episode(fn, trials=20, seed=0):
                      if i >= n - (Ta - 1) else
                      f"window {i} (start {i - (To - 1)}): it should hold steps start .. start+H-1")
             raise ExerciseError(f"exercise '{name}': {case}: {len(bad)} of {n} windows differ, first at {where}")
-    return passed(name, f"{len(cases)} random episodes, windows and padding identical")
+    return passed(f"{len(cases)} random episodes, windows and padding identical")
 
 
 @exercise("04", solutions.minmax_scale_offset,
@@ -136,4 +136,4 @@ def check_minmax_scale_offset(fn, trials=20, seed=0):
                             f"{np.round(got_o[:4], 4).tolist()}..., expected {np.round(want_s[:4], 4).tolist()}..., "
                             f"{np.round(want_o[:4], 4).tolist()}... (data min {np.round(lo[:4], 3).tolist()}, "
                             f"max {np.round(hi[:4], 3).tolist()}). Hint: {hint}.")
-    return passed(name, f"{len(cases)} random datasets (constant dimensions included) agree with Normalizer.fit")
+    return passed(f"{len(cases)} random datasets (constant dimensions included) agree with Normalizer.fit")

@@ -108,7 +108,7 @@ def check_cosine_alphas_cumprod(cosine_alphas_cumprod, seed=0):
                                 f"{float(want[t]):.6g} (the largest relative error; largest absolute error {err:.3g})."
                                 + _schedule_hint(got, want, n))
         worst = max(worst, float(((got.double() - want.double()).abs() / want.double()).max()))
-    return passed(name, f"num_steps = {', '.join(map(str, ns))} match NoiseSchedule(n).alphas_cumprod "
+    return passed(f"num_steps = {', '.join(map(str, ns))} match NoiseSchedule(n).alphas_cumprod "
                         f"(max relative error {worst:.1e})")
 
 
@@ -142,7 +142,7 @@ def check_q_sample(q_sample, trials=20, seed=0):
             raise ExerciseError(f"exercise '{name}': trial {i} (t = {t.tolist()[:5]}...) differs from the reference "
                                 f"by up to {err:.3g} (tolerance {ATOL}).{hint}")
         worst = max(worst, err)
-    return passed(name, f"{trials} random batches match NoiseSchedule.q_sample (max error {worst:.1e})")
+    return passed(f"{trials} random batches match NoiseSchedule.q_sample (max error {worst:.1e})")
 
 
 @exercise('01', solutions.ddpm_step,
@@ -174,7 +174,7 @@ def check_ddpm_step(ddpm_step, trials=24, seed=0):
             raise ExerciseError(f"exercise '{name}': at t = {t} your step differs from the reference "
                                 f"by up to {err:.3g}.{hint}")
         worst = max(worst, err)
-    return passed(name, f"{len(ts)} random steps (t = 0 and 99 included) match NoiseSchedule.ddpm_step "
+    return passed(f"{len(ts)} random steps (t = 0 and 99 included) match NoiseSchedule.ddpm_step "
                         f"(max error {worst:.1e})")
 
 
@@ -280,5 +280,5 @@ def check_ddim_step(ddim_step, trials=24, seed=0):
                                 f"by up to {err:.3g}.{hint}")
         passed_any = True
         worst = max(worst, err / scale)
-    return passed(name, f"{len(cases)} steps (prev_t = -1, t = 99 and jumps such as 99 → 0 included) match "
+    return passed(f"{len(cases)} steps (prev_t = -1, t = 99 and jumps such as 99 → 0 included) match "
                         f"NoiseSchedule.ddim_step (max relative error {worst:.1e})")

@@ -103,7 +103,7 @@ def check_compose(fn, seed=0):
         expect(_close(got, want), name,
                f"for K={w.shape[1]}, B={w.shape[0]}, ε of shape {tuple(eps.shape[2:])}: "
                f"{_diff(got, want, 'the library composed ε')}." + _compose_hint(got, eps, w, want))
-    return passed(name, f"{len(cases)} cases agree with FactorizedDiffusionPolicy.eps_fn to {TOL}")
+    return passed(f"{len(cases)} cases agree with FactorizedDiffusionPolicy.eps_fn to {TOL}")
 
 
 # ------------------------------------------------------------------ exercise 2: affine router weights
@@ -153,7 +153,7 @@ def check_affine(fn, seed=0):
         expect(_close(got, want), name,
                f"for logits of shape {tuple(logits.shape)}: {_diff(got, want, 'Router(mode=affine)')}."
                + _affine_hint(got, logits))
-    return passed(name, f"{len(cases)} cases agree with Router(mode='affine') to {TOL}")
+    return passed(f"{len(cases)} cases agree with Router(mode='affine') to {TOL}")
 
 
 # ------------------------------------------------------------------ exercise 3: the composed ε with a mask
@@ -260,7 +260,7 @@ def check_masked_compose(fn, seed=0):
             raise ExerciseError(f"exercise '{name}': {where}: your function returned NaN or inf values.{hint}")
         expect(_close(got, want), name, f"{where}: {_diff(got, want, 'eps_fn(cond, mask=mask)')}."
                                         + _mask_hint(got, eps, logits, mask))
-    return passed(name, f"{len(cases)} cases (random, all-True and single-True masks) agree with "
+    return passed(f"{len(cases)} cases (random, all-True and single-True masks) agree with "
                         f"eps_fn(cond, mask=mask) to {TOL}")
 
 
@@ -432,5 +432,5 @@ def check_fdp_loss(fn, seed=0):
                 raise ExerciseError(f"exercise '{name}': {where}: the value matches, but the gradient of {n} "
                                     f"differs from compute_loss's by up to {float((g - w).abs().max()):.3g}."
                                     + _grad_hint(got_grads, want_grads))
-    return passed(name, f"{len(cases)} random FDPs: value and every parameter's gradient match compute_loss "
+    return passed(f"{len(cases)} random FDPs: value and every parameter's gradient match compute_loss "
                         f"with the same noise and steps")

@@ -68,5 +68,5 @@ def check_hand_path(fn, env=None, seed=0):
                         "row k = hand + the sum of the clipped, scaled moves of actions 0..k")
             raise ExerciseError(f"exercise '{name}': for {what}: got a path {np.abs(got - want).max():.3g} m from the "
                                 f"expected one. Hint: {hint}.")
-    return passed(name, f"{len(cases)} chunks" + (" (one against env.hand_path)" if env is not None else "")
+    return passed(f"{len(cases)} chunks" + (" (one against env.hand_path)" if env is not None else "")
                   + f" agree to {TOL} m")

@@ -142,7 +142,7 @@ def check_sample_ddim(fn, policy=None, num_steps=(10, 4), seed=0, batch=4):
             if err > TOL * max(1.0, float(want.abs().max())):
                 raise ExerciseError(f"exercise '{name}': for {what}: max error {err:.3g} vs policy.sample "
                                     f"(expected <= {TOL})." + _hint(pol, obs, n, s, got))
-    return passed(name, f"{len(cases)} policies x {len(num_steps)} step counts agree with "
+    return passed(f"{len(cases)} policies x {len(num_steps)} step counts agree with "
                         f"policy.sample(sampler='ddim') to {TOL}")
 
 
@@ -185,4 +185,4 @@ def check_wilson_interval(fn):
             raise ExerciseError(f"exercise '{name}': for {s} successes of {n} (z = {z}) got "
                                 f"({got[0]:.6f}, {got[1]:.6f}), expected ({want[0]:.6f}, {want[1]:.6f}). "
                                 f"Hint: {_wilson_hint(got, s, n, z)}.")
-    return passed(name, f"{len(cases)} (successes, n, z) agree with evaluate.wilson_interval")
+    return passed(f"{len(cases)} (successes, n, z) agree with evaluate.wilson_interval")

@@ -66,7 +66,7 @@ def check_product_of_gaussians(fn, trials=20, seed=0):
             raise ExerciseError(f"exercise '{name}': trial {i} (w = {w1:.2f}, {w2:.2f}) differs from the closed form "
                                 f"by up to {err:.3g}.{hint}")
         worst = max(worst, err)
-    return passed(name, f"{trials} random pairs (half of them weighted) match the closed form (max error {worst:.1e})")
+    return passed(f"{trials} random pairs (half of them weighted) match the closed form (max error {worst:.1e})")
 
 
 @exercise('02', solutions.composed_eps,
@@ -98,7 +98,7 @@ def check_composed_eps(fn, seed=0):
                 raise ExerciseError(f"exercise '{name}': case {k} ({len(eps_fns)} models, weights {weights}) "
                                     f"at t = {t} "
                                     f"differs from Σ w_i ε_i(x, t).{hint}")
-    return passed(name, f"{len(cases)} compositions (1 to 3 models, weights summing to more, less and exactly 1) match")
+    return passed(f"{len(cases)} compositions (1 to 3 models, weights summing to more, less and exactly 1) match")
 
 
 # ------------------------------------------------------------------ exercise 3: one ULA step
@@ -188,5 +188,5 @@ def check_ula_step(fn, seed=0):
             raise ExerciseError(f"exercise '{name}': {where}: differs from toy2d.ula_step by up to {err:.3g}."
                                 + _ula_hint(got, x, eps, z, eta, sigma, want))
         worst = max(worst, err)
-    return passed(name, f"{len(cases)} cases (t = 0 to the last step, η from 1e-4 to 0.5) match toy2d.ula_step "
+    return passed(f"{len(cases)} cases (t = 0 to the last step, η from 1e-4 to 0.5) match toy2d.ula_step "
                         f"given the same z (max error {worst:.1e})")

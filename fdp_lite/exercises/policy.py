@@ -73,4 +73,4 @@ def check_executed_actions(fn, trials=25, seed=0):
             raise ExerciseError(f"exercise '{name}': {case}: action {bad} (chunk {bad // Ta}, position {bad % Ta} of "
                                 f"its executed slice) differs" + (f": {hint}" if hint else
                                 f"; it should be chunks[{bad // Ta}][To-1+{bad % Ta}]"))
-    return passed(name, f"{len(cases)} random chunk stacks, executed actions identical")
+    return passed(f"{len(cases)} random chunk stacks, executed actions identical")

@@ -89,7 +89,7 @@ def check_contact_time(fn, n_random=20, seed=0):
             hint = " Hint: from h = (1/2) g t^2, solve for t."
         expect(abs(got - want) <= 1e-6 * max(1.0, want), name,
                f"for h0={h0}, radius={r}, g={g} it returned {got:.6g} s, expected {want:.6g} s.{hint}")
-    return passed(name, f"{len(cases)} cases agree with the reference")
+    return passed(f"{len(cases)} cases agree with the reference")
 
 
 def check_against_mujoco(t_formula, t_mujoco, dt):

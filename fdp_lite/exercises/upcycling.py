@@ -130,7 +130,7 @@ def check_upcycle_router(fn, policy=None, seed=0):
                             "the composed prediction must not change: Σ_i w_i ε_i before = after")
                 raise ExerciseError(f"exercise '{name}': for {what}: the upcycled policy's chunks differ from the "
                                     f"old policy's by {err:.3g} (expected <= {TOL}). Hint: {hint}.")
-    return passed(name, f"{len(cases)} policies: the upcycled policy samples the old policy's chunks to {TOL}")
+    return passed(f"{len(cases)} policies: the upcycled policy samples the old policy's chunks to {TOL}")
 
 
 @exercise('08', solutions.predict_most_hurt,
@@ -161,4 +161,4 @@ def check_predict_most_hurt(fn, seed=0):
             shown = {t: np.round(v, 2).tolist() for t, v in weights.items()}
             raise ExerciseError(f"exercise '{name}': for weights {shown} got {list(got)}, expected {want}. "
                                 f"Hint: {hint}.")
-    return passed(name, "6 random weight tables agree with the rule 'the task with the largest w_i'")
+    return passed("6 random weight tables agree with the rule 'the task with the largest w_i'")

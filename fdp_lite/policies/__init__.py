@@ -18,23 +18,24 @@ def make_policy(kind, config):
     return POLICIES[kind](config)
 
 
-def match_params(kind, config, target):
+def match_params(kind, config, target, multiple=1):
     """A copy of `config` whose width gives `kind` the parameter count closest to `target`
-    (an int, or a policy whose count to match). For 'unet' the widths scale together."""
+    (an int, or a policy whose count to match), the MLP width a multiple of `multiple`. For 'unet'
+    the widths scale together (multiples of 8)."""
     target = target.num_params() if hasattr(target, "num_params") else int(target)
 
     def count(scale):
-        return make_policy(kind, _scaled(config, scale)).num_params()
+        return make_policy(kind, _scaled(config, scale, multiple)).num_params()
 
     lo, hi = 0.05, 8.0
     for _ in range(30):  # parameter count grows with width: bisect on the scale
         mid = (lo * hi) ** 0.5
         lo, hi = (mid, hi) if count(mid) < target else (lo, mid)
     best = min((lo, hi), key=lambda s: abs(count(s) - target))
-    return _scaled(config, best)
+    return _scaled(config, best, multiple)
 
 
-def _scaled(config, scale):
+def _scaled(config, scale, multiple=1):
     if config.net == "mlp":
-        return config.replace(width=max(8, int(round(config.width * scale))))
+        return config.replace(width=max(8, multiple * int(round(config.width * scale / multiple))))
     return config.replace(unet_dims=tuple(max(8, 8 * int(round(d * scale / 8))) for d in config.unet_dims))

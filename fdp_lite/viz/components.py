@@ -12,7 +12,7 @@ and "all (composed)" (the router's composition, plain `sample`). Label i keeps c
 PATH_COLORS[i] (replay.py's order) on every page; with K + 1 > 8 labels the colours repeat.
 
 `components_html` writes two offline pages:
-  <out>                 the arm scene at reset(seed) (not animated) with the hand path of one
+  <out>                 the task's scene at reset(seed) (not animated) with the hand path of one
                         chunk sampled per label, from the same noise (torch seed `seed`);
   <out stem>_rollouts.html  one animation playing the K + 1 closed-loop rollouts from reset(seed)
                         one after the other (in label order), with each rollout's hand path.
@@ -23,8 +23,7 @@ writes both pages and prints each rollout's success (fdp_lite.cli).
 import numpy as np
 import torch
 
-# every function here works on an arm env, so fdp_lite.envs (dm_control) is imported at once
-from ..envs import check_suite_task, make_suite_env
+from ..envs import suite_of_task
 from .replay import check_out, check_seed, record_policy, record_rollout, replay_html
 
 ALL_LABEL = "all (composed)"
@@ -76,14 +75,16 @@ def component_paths(policy, env, chunks):
     return {label: np.concatenate([here, env.hand_path(np.asarray(chunk))]) for label, chunk in chunks.items()}
 
 
-def component_rollouts(policy, task, seed=0, max_steps=None):
-    """One closed-loop episode per label in make_env(task) from reset(seed): each component alone,
+def component_rollouts(policy, task, seed=0, max_steps=None, env=None):
+    """One closed-loop episode per label in `env` (an environment of `task` in the policy's action
+    space, reset here; default: one is built) from reset(seed): each component alone,
     then the composition (replay.record_policy with options {"component": i}, then none: the
     receding horizon of evaluate.PolicyAgent, noise from a torch generator seeded with `seed` for
     every rollout). Stops at done or after `max_steps` control steps (default: the env's
     max_steps). Returns label -> Recording (qpos per control step, hand path, success).
     """
-    env = make_suite_env(task, policy.config.action_space)  # one env for every rollout
+    if env is None:  # one env for every rollout
+        env = suite_of_task(task).make_env(task, policy.config.action_space)
     return {label: record_policy(policy, task, seed, options=_options(i, label), max_steps=max_steps, env=env)
             for i, label in enumerate(component_labels(policy))}
 
@@ -98,19 +99,18 @@ def components_html(policy, task, seed=0, out="build/components.html", max_steps
     steps (label -> control steps), recordings (label -> Recording), files ([<out>, rollouts page]).
     """
     labels = component_labels(policy)
-    check_suite_task(task)
     seed = check_seed(seed)
     out = check_out(out)
     rollouts_out = check_out(out.with_name(f"{out.stem}_rollouts.html"))
 
-    env = make_suite_env(task, policy.config.action_space)
+    env = suite_of_task(task).make_env(task, policy.config.action_space)  # the task checked once, here
     env.reset(seed=seed)
     chunks = component_chunks(policy, env, seed)
     paths = component_paths(policy, env, chunks)
     still = record_rollout(env, None, task=task, seed=seed, max_steps=0)  # no step: the reset state alone
     chunks_page = replay_html(still, out, paths=paths, play=False, camera=CLOSE_CAMERA)
 
-    recs = component_rollouts(policy, task, seed, max_steps)
+    recs = component_rollouts(policy, task, seed, max_steps, env)
     rollout_paths = {label: r.ee_path for label, r in recs.items()}
     rollouts_page = replay_html(list(recs.values()), rollouts_out, paths=rollout_paths)
     assert rollouts_page.colors == chunks_page.colors  # same labels in the same order: same colours

@@ -1,4 +1,4 @@
-"""Meshcat replays of arm-task rollouts, exported as offline HTML.
+"""Meshcat replays of rollouts on either suite (arm tasks, MetaWorld), exported as offline HTML.
 
     rec = replay.record_expert("cube-red", seed=0)      # the scripted expert, one episode
     rec = replay.record_policy(policy, "cube-red", 0)   # a policy's closed-loop episode
@@ -40,11 +40,6 @@ PATH_COLORS = [
 SCENE_PREFIX = "mujoco"  # meshcat path of the MuJoCo geoms
 PATHS_PREFIX = "paths"   # meshcat path of the end-effector polylines
 
-# Where the page's camera starts (world frame, z up; it looks at the origin, near the bricks).
-CAMERA_POSITION = (0.75, -0.85, 0.6)
-# MetaWorld's scene: the table's middle, where the objects are, and a camera facing the robot across the table
-METAWORLD_TARGET = (0.0, 0.6, 0.15)
-METAWORLD_CAMERA = (0.7, 1.2, 0.6)
 
 
 @dataclass
@@ -88,12 +83,12 @@ class ReplayPage:
 def record_rollout(env, act, task="rollout", seed=0, mode=0, max_steps=None, observe=None):
     """Run `act(env) -> action` in an already reset `env` until done; return a Recording.
 
-    `env` follows fdp_lite.envs.arm.ArmEnv (physics, ee_pos(), step(), control_dt) or the MetaWorld
-    suite's MetaWorldEnv (model and data instead of physics); `observe`,
-    when given, gets each new observation (`observe(obs)`, after every step). Stops at done or
-    after `max_steps` control steps (default: env.max_steps; 0: the current state alone).
+    `env` is an environment of either suite (model and data: its MuJoCo model and state, ee_pos(),
+    step(), control_dt, suite); `observe`, when given, gets each new observation (`observe(obs)`,
+    after every step). Stops at done or after `max_steps` control steps (default: env.max_steps; 0:
+    the current state alone).
     """
-    model, data = (env.physics.model.ptr, env.physics.data.ptr) if hasattr(env, "physics") else (env.model, env.data)
+    model, data = env.model, env.data
     qpos, ee, mpos, mquat = [], [], [], []
 
     def snap():
@@ -112,26 +107,26 @@ def record_rollout(env, act, task="rollout", seed=0, mode=0, max_steps=None, obs
     return Recording(task=task, seed=int(seed), model=copy.deepcopy(model), qpos=np.stack(qpos),
                      ee_path=np.stack(ee), success=bool(success), control_dt=float(env.control_dt),
                      mode=int(mode), mocap_pos=np.stack(mpos) if model.nmocap else None,
-                     mocap_quat=np.stack(mquat) if model.nmocap else None, suite=getattr(env, "suite", "arm"))
+                     mocap_quat=np.stack(mquat) if model.nmocap else None, suite=env.suite)
 
 
 def record_expert(task, seed=0):
     """One episode of `task`'s scripted expert (an arm or a MetaWorld task) from reset(seed); returns
     a Recording (qpos per control step, hand path, success, the expert's mode)."""
-    from ..envs import check_suite_task, make_suite_env, make_suite_expert  # lazy: dm_control
+    from ..envs import suite_of_task
 
-    check_suite_task(task)
+    suite = suite_of_task(task)
     seed = check_seed(seed)
-    env = make_suite_env(task)
+    env = suite.make_env(task)
     env.reset(seed=seed)
-    expert = make_suite_expert(task, seed=seed)
+    expert = suite.make_expert(task, seed=seed)
     expert.reset(env)
     return record_rollout(env, expert.act, task=task, seed=seed, mode=int(getattr(expert, "mode", 0)))
 
 
 def record_policy(policy, task, seed=0, noise_seed=None, options=None, max_steps=None, env=None):
-    """One closed-loop episode of `policy` in make_suite_env(task, policy.config.action_space) (an arm
-    or a MetaWorld task) from reset(seed); returns a Recording.
+    """One closed-loop episode of `policy` in an environment of `task` (an arm or a MetaWorld task)
+    reading the policy's action space, from reset(seed); returns a Recording.
 
     Receding horizon as the evaluator runs it (evaluate.PolicyAgent): a To-step observation
     history, the Ta executed actions of each chunk, then a new chunk. The policy's noise comes
@@ -141,17 +136,16 @@ def record_policy(policy, task, seed=0, noise_seed=None, options=None, max_steps
     env's max_steps). `env`: an environment of `task` in the policy's action space to reuse
     (it is reset here), else one is built.
     """
-    from ..envs import check_suite_task, make_suite_env  # lazy: dm_control, which replay_html does not need
-    from ..evaluate import PolicyAgent  # lazy: evaluate imports fdp_lite.envs (dm_control)
+    from ..envs import suite_of_task
+    from ..evaluate import PolicyAgent  # torch: replay_html does not need it
 
-    check_suite_task(task)
     seed = check_seed(seed)
     noise_seed = seed if noise_seed is None else check_seed(noise_seed, "noise_seed")
     if options is not None and not isinstance(options, dict):
         raise ValueError(f"options: got {type(options).__name__}, expected a dict of predict_action options or None")
     max_steps = _check_max_steps(max_steps)
     if env is None:
-        env = make_suite_env(task, policy.config.action_space)
+        env = suite_of_task(task).make_env(task, policy.config.action_space)
     elif env.name != task or env.action_space != policy.config.action_space:
         raise ValueError(f"env: got a {env.name!r} env reading {env.action_space!r} actions, expected one of task "
                          f"{task!r} reading the policy's {policy.config.action_space!r} actions")
@@ -193,8 +187,7 @@ def replay_html(recordings, out, paths=None, fps=None, play=True, camera=None, t
     fps: animation frame rate (default: real time, 1 / control_dt).
     play: whether the page starts playing the animation.
     camera, target: where the page's camera starts and the point it looks at (world frame; default
-      CAMERA_POSITION and the origin for the arm tasks, METAWORLD_CAMERA and METAWORLD_TARGET for
-      a MetaWorld recording).
+      the recordings' suite's `camera`: fdp_lite.envs.suite(name).camera).
     It draws in the process's meshcat viewer (scene3d.viewer), clearing what was drawn there.
     Returns a ReplayPage: the path written, the frame count, the path labels, their colours, fps.
     """
@@ -214,9 +207,10 @@ def replay_html(recordings, out, paths=None, fps=None, play=True, camera=None, t
         scene3d.polyline(vis, f"{PATHS_PREFIX}/{_node_name(label)}", pts, colors[label], linewidth=3.0)
     frames = [f for r in recs for f in pose_frames(r)]
     scene3d.animate(vis, frames, fps=fps, play=play)
-    metaworld = first.suite == "metaworld"
-    scene3d.set_camera(vis, camera or (METAWORLD_CAMERA if metaworld else CAMERA_POSITION),
-                       target or (METAWORLD_TARGET if metaworld else (0.0, 0.0, 0.0)))
+    from ..envs import suite
+
+    position, looks_at = suite(first.suite).camera
+    scene3d.set_camera(vis, camera or position, target or looks_at)
     out.write_text(vis.static_html(), encoding="utf-8")
     return ReplayPage(path=out, frames=len(frames), paths=list(paths), colors=colors, fps=fps)
 

@@ -165,11 +165,6 @@ def polyline(vis, path, points, color=(0.9, 0.2, 0.2), linewidth=2.0):
     return node
 
 
-def set_pose(vis, path, pose):
-    """Move `path` to a 4x4 transform (or a 3-vector position)."""
-    vis[path].set_transform(_pose(pose))
-
-
 def animate(vis, frames, fps=30, play=True, repetitions=1):
     """Play `frames` (a list of dicts path -> 4x4 transform, one dict per frame) in the viewer.
 

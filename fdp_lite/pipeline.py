@@ -1,0 +1,265 @@
+"""One run, for either suite: a suite's demonstrations -> a trained policy (`train_policy`), a
+pretrained policy adapted to new tasks (`adapt_policy`), and success per task (`evaluate_tasks`).
+
+    log = train_policy(["cube-red", "reach"], "fdp", budget="course", seed=0, out="build/fdp.pt")
+
+The suite is resolved once from the tasks (`fdp_lite.envs.resolve`) and passed down; its recipe
+(`Suite.recipe`, a `Recipe`) and budget row (`Suite.train_settings`, a `TrainSettings`) are the
+defaults, and a study passes its own. Every policy of a comparison sees the same demonstrations,
+gradient steps, batches and windows (2 obs, 16-step chunk, 8 executed), with no task id; the
+baselines' sizes are matched to FDP's parameter count (`match_params`: this course's own control,
+not the paper's, which keeps each baseline's original configuration). Demonstrations come from the
+scripted experts (env seeds from 0), cached under build/demos/; evaluation uses other seeds.
+"""
+import json
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .adapt import STRATEGIES, most_used, trainable_parameters, upcycle
+from .checkpoint import load_checkpoint, save_checkpoint
+from .data import SequenceDataset, collect, concat, load_demos
+from .envs import resolve, suite_of_task, suites
+from .evaluate import evaluate
+from .normalizer import fit_normalizer
+from .paths import build_dir, repo_relative, write_json_atomic
+from .policies import POLICIES, PolicyConfig, make_policy, match_params
+from .settings import Recipe, TrainSettings
+from .train import fit
+
+# The policy the course trains on every suite: FDP with K=4 FiLM-MLP components; the others are
+# width-matched to its parameter count.
+POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim", num_inference_steps=10)
+EVAL_SEED = 100_000  # evaluation episodes use env seeds from here on (demos use 0 .. demos-1)
+VAL_SEED = 50_000    # validation-seed episodes (choosing settings) use env seeds from here on
+VAL_FRACTION = 0.1
+DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-dim observation, ee actions)
+# the log keys a trained checkpoint keeps as its `extra` (what `studies` checks a checkpoint against)
+TRAIN_EXTRA = ("suite", "tasks", "budget", "seed", "train_seconds", "steps", "batch", "recipe", "demos_per_task",
+               "train_mode")
+ADAPT_EXTRA = ("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed", "train_seconds",
+               "steps", "batch", "lr", "recipe", "demos_per_task", "trainable_params", "copied_component",
+               "train_mode")
+
+
+def demo_file(task, episodes, settle=0):
+    """The cached demonstration file of `task` under build/demos/."""
+    return build_dir("demos") / f"{task}_{episodes}{f'_settle{settle}' if settle else ''}_v{DEMOS_VERSION}.npz"
+
+
+def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0):
+    """One demonstration file per task. With `demos_dir` the files must be there
+    (`<dir>/<task>.npz`); otherwise they are collected into build/demos/ when absent
+    (`settle` expert steps past each success, see data.record_episode)."""
+    paths = []
+    for task in tasks:
+        if demos_dir is not None:
+            path = Path(demos_dir) / f"{task}.npz"
+            if not path.exists():
+                found = sorted(p.name for p in Path(demos_dir).glob("*.npz")) if Path(demos_dir).is_dir() else []
+                raise FileNotFoundError(f"demos: no demonstrations found for task {task!r}: expected {path} "
+                                        f"(found {found or 'nothing'}); collect them with "
+                                        f"`python -m fdp_lite collect --task {task} --episodes N --out {path}`")
+        else:
+            path = demo_file(task, episodes, settle)
+            if not path.exists():
+                collect(task, episodes, seed=0, out=path, progress=progress, settle_steps=settle)
+        paths.append(path)
+    return paths
+
+
+def split_episodes(demos, fraction=VAL_FRACTION):
+    """Held-out validation episodes: the last `fraction` of each task's episodes (at least one,
+    when a task has two or more)."""
+    tasks = np.asarray(demos.tasks)
+    val = np.zeros(len(tasks), bool)
+    for t in np.unique(tasks):
+        idx = np.flatnonzero(tasks == t)
+        k = max(1, int(round(fraction * len(idx)))) if len(idx) > 1 else 0
+        val[idx[len(idx) - k:]] = True
+    return demos.subset(np.flatnonzero(~val)), (demos.subset(np.flatnonzero(val)) if val.any() else None)
+
+
+def policy_config(kind, sizes, suite, recipe=None, width=None, components=None):
+    """The PolicyConfig for `kind` on data of these sizes under `recipe` (default the suite's),
+    parameter-matched to FDP (FDP's component width `width` and number of components, default POLICY's)."""
+    policy = {**POLICY, **({"width": width} if width else {}), **({"num_components": components} if components else {})}
+    cfg = PolicyConfig(**sizes, **policy, **suite.policy_fields(recipe or suite.recipe, sizes["obs_dim"]))
+    return cfg if kind == "fdp" else match_params(kind, cfg, make_policy("fdp", cfg))
+
+
+@torch.no_grad()
+def validation_mse(policy, batch, seed=0):
+    """MSE between sampled and demonstrated action chunks, in normalized units."""
+    pred = policy.sample(batch["obs"], generator=torch.Generator().manual_seed(seed))
+    norm = policy.normalizer
+    return torch.mean((norm.normalize(policy.relative(batch["obs"], pred), "action")
+                       - norm.normalize(policy.relative(batch["obs"], batch["action"]), "action")) ** 2).item()
+
+
+def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None, progress=True, recipe=None,
+                 settings=None):
+    """Train one policy of `kind` on the demonstrations of `tasks` (one suite's); writes the
+    checkpoint (EMA weights) and a training log `<out>.log.json`. Returns the log.
+
+    `recipe` (a Recipe) defaults to the suite's; `settings` (a TrainSettings) to the suite's budget
+    row `budget` (`Suite.train_settings`). `budget` is recorded with the checkpoint either way."""
+    if kind not in POLICIES:
+        raise ValueError(f"policy: got {kind!r}, expected one of {sorted(POLICIES)}")
+    suite, names = resolve(tasks)
+    recipe, s = recipe or suite.recipe, settings or suite.train_settings(budget)
+    if not isinstance(recipe, Recipe) or not isinstance(s, TrainSettings):
+        raise ValueError(f"recipe, settings: got {type(recipe).__name__}, {type(s).__name__}, expected a "
+                         f"fdp_lite.settings.Recipe and TrainSettings")
+    suite.check_recipe(recipe)
+    held_out = [t for t in names if suite.split_of(t) != "pretrain"]
+    if held_out:
+        warnings.warn(f"tasks: {held_out} are held out for adaptation (split 'adapt'); training on them "
+                      f"leaks the adaptation tasks into pretraining", stacklevel=2)
+    out = Path(out) if out else build_dir("checkpoints") / f"{suite.name}_{kind}_s{seed}.pt"
+    demos = concat([load_demos(p) for p in demo_paths(names, s.demos, demos_dir, progress, recipe.settle)])
+    train_demos, val_demos = split_episodes(demos)
+    fields = suite.policy_fields(recipe, demos.obs_dim)
+    data = SequenceDataset(train_demos, action_space=fields["action_space"])
+    torch.manual_seed(seed)
+    policy = make_policy(kind, policy_config(kind, data.policy_sizes(), suite, recipe, s.width, s.components))
+    fit_normalizer(policy, data)
+    log = {"suite": suite.name, "tasks": names, "policy": kind, "budget": budget, "seed": seed,
+           "params": policy.num_params(), "recipe": recipe.to_dict(), "demos_per_task": s.demos,
+           "config": policy.config.to_dict(), "train_episodes": train_demos.n_episodes,
+           "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
+           "steps": s.steps, "batch": s.batch, "lr": s.lr, "val_mse": []}
+    return _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, f"train {kind}", recipe.balance,
+                         TRAIN_EXTRA)
+
+
+def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, balance, extra_keys, params=None):
+    """Train `policy` on the windows `data` with settings `s` (`params`: what trains, default all),
+    measuring validation MSE on `val_demos` along the way; write the EMA checkpoint (with
+    `extra_keys` of the log as its extra) and the log `<out>.log.json`. Returns the log."""
+    val_batch = None
+    if val_demos is not None:
+        val = SequenceDataset(val_demos, data.n_obs_steps, data.horizon, data.n_action_steps, data.action_space)
+        rows = torch.randperm(len(val), generator=torch.Generator().manual_seed(0))[:256]
+        val_batch = val.gather(rows)
+
+    def validate(step, result):
+        if val_batch is not None:
+            log["val_mse"].append({"step": step, "epoch": round(step * s.batch / len(data), 2),
+                                   "mse": round(validation_mse(result.ema, val_batch), 5)})
+
+    result = fit(policy, data.batch_fn(s.batch, balance_tasks=balance), s.steps, lr=s.lr, params=params,
+                 seed=seed, progress=progress, desc=desc, callback=validate,
+                 callback_every=max(1, s.steps // s.val_points), mode=s.mode)
+    log["train_seconds"] = round(result.seconds, 1)
+    log["train_mode"] = result.mode
+    log["loss"] = [round(x, 5) for x in result.losses]
+    save_checkpoint(out, result.ema, extra={k: log[k] for k in extra_keys})
+    log["checkpoint"] = str(out)
+    write_json_atomic(Path(str(out) + ".log.json"), log, indent=None)
+    result.ema.train_log = log
+    return log
+
+
+def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=None, progress=True, settings=None,
+                 demos=10):
+    """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
+    split of the checkpoint's suite) with `strategy` (fdp_lite.adapt.STRATEGIES). `settings` (a
+    TrainSettings) defaults to the suite's adaptation budget row `budget` with `demos`
+    demonstrations per new task (`Suite.adapt_settings`). The normalizer stays the pretrained one
+    (the frozen parts were trained in its units). Writes the adapted checkpoint and
+    `<out>.log.json`; returns the log."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
+    if settings is None and (isinstance(demos, bool) or not isinstance(demos, int) or demos < 1):
+        raise ValueError(f"demos: got {demos!r}, expected an integer >= 1")
+    policy = load_checkpoint(checkpoint)
+    suite, pretrained_on = pretrained_suite(policy, checkpoint)
+    s = settings or suite.adapt_settings(budget, demos)
+    task_suite, names = resolve(suite.task_names("adapt") if tasks is None else tasks)
+    if task_suite is not suite:
+        raise ValueError(f"checkpoint {checkpoint}: got a policy trained on the {suite.title} suite "
+                         f"({', '.join(pretrained_on)}), expected one trained on the {task_suite.title} suite, the "
+                         f"suite of the tasks {names}")
+    if strategy == "new_module" and policy.kind not in ("fdp", "sdp", "mode"):
+        raise ValueError(f"strategy: got 'new_module' for a {policy.kind!r} checkpoint, expected an FDP, SDP or "
+                         f"MoDE checkpoint (a {policy.kind!r} policy has no components or experts to add to)")
+    if strategy != "new_module":
+        trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
+    c = policy.config
+    settle = policy.extra.get("recipe", {}).get("settle", suite.recipe.settle)
+    train_demos, val_demos = split_episodes(concat([load_demos(p) for p in demo_paths(names, s.demos, None, progress,
+                                                                                          settle)]))
+    data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
+    source = None
+    if strategy == "new_module":
+        source = most_used(policy, data.gather(torch.arange(len(data)))["obs"])
+        policy = upcycle(policy, source)
+    params = trainable_parameters(policy, strategy)
+    policy.requires_grad_(False)  # no gradients for what stays frozen (faster; e.g. router-only skips the denoisers)
+    for p in params:
+        p.requires_grad_(True)
+    out = Path(out) if out else build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt"
+    log = {"suite": suite.name, "tasks": names, "pretrain_tasks": pretrained_on,
+           "adapted_from": repo_relative(checkpoint), "policy": policy.kind, "strategy": strategy,
+           "copied_component": source, "budget": budget, "seed": seed, "params": policy.num_params(),
+           "trainable_params": sum(p.numel() for p in params), "recipe": policy.extra.get("recipe"),
+           "demos_per_task": s.demos, "config": c.to_dict(), "train_episodes": train_demos.n_episodes,
+           "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
+           "steps": s.steps, "batch": s.batch, "lr": s.lr, "val_mse": []}
+    return _fit_and_save(policy.train(), data, val_demos, s, log, out, seed, progress, f"adapt {strategy}", True,
+                         ADAPT_EXTRA, params=params)
+
+
+def pretrained_suite(policy, path):
+    """(the Suite, the pretraining tasks) of a multitask checkpoint, or a ValueError saying why it
+    is not one."""
+    trained_on = list(policy.extra.get("tasks") or [])
+    known = [t for t in trained_on if any(t in s.tasks for s in suites())]
+    found = {suite_of_task(t).name for t in known}
+    if len(trained_on) < 2 or len(known) < len(trained_on) or len(found) != 1 \
+            or any(suite_of_task(t).split_of(t) != "pretrain" for t in known):
+        raise ValueError(f"checkpoint {path}: got a policy trained on {trained_on or 'unknown tasks'}, expected a "
+                         f"pretrained multitask policy (trained on two or more pretraining tasks of one suite: "
+                         + "; ".join(f"{s.title} {', '.join(s.task_names('pretrain'))}" for s in suites()) + ")")
+    suite = suite_of_task(known[0])
+    c = policy.config
+    want = (suite.obs_dim, suite.action_spaces.get(c.action_space))
+    if (c.obs_dim, c.action_dim) != want:
+        raise ValueError(f"checkpoint {path}: got obs_dim {c.obs_dim}, action_dim {c.action_dim}, expected the "
+                         f"{suite.title} tasks' layout: obs_dim {want[0]}, action_dim {want[1]}")
+    return suite, trained_on
+
+
+def evaluate_tasks(policy, tasks, episodes, seed, options=None, workers=None):
+    """Success per task (batched evaluator; `workers`: see `evaluate`) with `options` applied to the
+    policy's config (e.g. {"sampler": "ddpm"}); returns {"tasks": {...}, "mean_success", "eval_seconds"}."""
+    suite, names = resolve(tasks)
+    t0 = time.perf_counter()
+    config = policy.config
+    if options:
+        policy.config = config.replace(**options)
+    try:
+        out = {}
+        for task in names:
+            r = evaluate(policy, task, episodes, seed=seed, progress=False, workers=workers, suite=suite)
+            out[task] = {"successes": r["successes"], "episodes": r["episodes"], "success_rate": r["success_rate"],
+                         "ci95": [round(x, 3) for x in r["ci95"]],
+                         "mean_length": round(float(np.mean(r["episode_lengths"])), 1)}
+    finally:
+        policy.config = config
+    return {"tasks": out, "mean_success": float(np.mean([v["success_rate"] for v in out.values()])),
+            "eval_seconds": round(time.perf_counter() - t0, 1)}
+
+
+def trained_batch(path, extra):
+    """The batch size a checkpoint was trained with (older checkpoints: from its training log)."""
+    if "batch" in extra:
+        return extra["batch"]
+    try:
+        return json.loads(Path(str(path) + ".log.json").read_text())["batch"]
+    except (OSError, ValueError, KeyError):
+        return None

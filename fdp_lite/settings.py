@@ -1,0 +1,109 @@
+"""Typed run settings, validated once where they are built.
+
+`Recipe`: how actions, observations and the diffusion target are represented (the recipe study's
+knobs). `TrainSettings`: how long and how one run trains (the budget row, and what a study row
+changes). A suite (`fdp_lite.envs.Suite`) holds its default recipe and budget tables and builds
+both from them; a study row's change (e.g. dict(action="joint_rel", steps=8000)) is split between
+the two by `split_change`.
+"""
+from dataclasses import asdict, dataclass, fields, replace
+
+PREDICTIONS = ("sample", "epsilon")
+ACTIONS = ("joint_abs", "joint_rel", "ee_abs", "ee_rel", "delta")
+OBS = ("all", "absolute")
+GRIPPERS = ("raw", "binary")
+TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")  # fdp_lite.train explains each
+
+
+def _choice(name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"recipe {name}: got {value!r}, expected one of {', '.join(allowed)}")
+
+
+def _int(name, value, low, what="settings"):
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{what} {name}: got {value!r}, expected an integer >= {low}")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How one policy represents its data:
+
+    prediction  "sample" (the clean chunk x0) or "epsilon" (the noise)
+    action      "joint_abs" (absolute arm joint targets, the paper's), "joint_rel" (minus the current
+                joints), "ee_abs" / "ee_rel" (pinch-site position + hand yaw, absolute or minus the
+                current hand pose, executed through the arm's IK controller), or MetaWorld's "delta"
+                (the hand's position change: relative already)
+    obs         "all" or "absolute" (the arm observation without the object-minus-hand positions)
+    gripper     "raw" (the sampled command) or "binary" (snapped to -1 / +1)
+    balance     draw each task's windows in equal share (else windows uniformly)
+    settle      expert steps recorded past each demonstration's success (the goal reached and held)
+    """
+    prediction: str = "sample"
+    action: str = "joint_rel"
+    obs: str = "all"
+    gripper: str = "raw"
+    balance: bool = True
+    settle: int = 0
+
+    def __post_init__(self):
+        _choice("prediction", self.prediction, PREDICTIONS)
+        _choice("action", self.action, ACTIONS)
+        _choice("obs", self.obs, OBS)
+        _choice("gripper", self.gripper, GRIPPERS)
+        if not isinstance(self.balance, bool):
+            raise ValueError(f"recipe balance: got {self.balance!r}, expected True or False")
+        _int("settle", self.settle, 0, "recipe")
+
+    def to_dict(self):
+        return asdict(self)
+
+    def replace(self, **changes):
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """One run's training: demonstrations per task, gradient steps, batch, learning rate,
+    validation-MSE measurements along the way, the training mode (TRAIN_MODES), and FDP's component
+    width and number of components (None: the course policy's, `fdp_lite.pipeline.POLICY`)."""
+    demos: int
+    steps: int
+    batch: int
+    lr: float = 1e-3
+    val_points: int = 16
+    mode: str = "auto"
+    width: int = None
+    components: int = None
+
+    def __post_init__(self):
+        for name in ("demos", "steps", "batch", "val_points"):
+            _int(name, getattr(self, name), 1)
+        for name in ("width", "components"):
+            if getattr(self, name) is not None:
+                _int(name, getattr(self, name), 1)
+        if isinstance(self.lr, bool) or not isinstance(self.lr, (int, float)) or not self.lr > 0:
+            raise ValueError(f"settings lr: got {self.lr!r}, expected a number > 0")
+        if self.mode not in TRAIN_MODES:
+            raise ValueError(f"settings mode: got {self.mode!r}, expected one of {', '.join(TRAIN_MODES)}")
+
+    def to_dict(self):
+        return asdict(self)
+
+    def replace(self, **changes):
+        return replace(self, **changes)
+
+
+RECIPE_FIELDS = tuple(f.name for f in fields(Recipe))
+SETTINGS_FIELDS = tuple(f.name for f in fields(TrainSettings))
+
+
+def split_change(change):
+    """(recipe changes, settings changes) of a study row's change dict; an unknown key is a ValueError."""
+    change = dict(change or {})
+    unknown = sorted(set(change) - set(RECIPE_FIELDS) - set(SETTINGS_FIELDS))
+    if unknown:
+        raise ValueError(f"change: got keys {unknown}, expected recipe fields ({', '.join(RECIPE_FIELDS)}) or "
+                         f"training settings ({', '.join(SETTINGS_FIELDS)})")
+    return ({k: v for k, v in change.items() if k in RECIPE_FIELDS},
+            {k: v for k, v in change.items() if k in SETTINGS_FIELDS})

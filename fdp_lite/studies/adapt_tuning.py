@@ -1,0 +1,73 @@
+"""`reproduce arm-adapt-tuning` / `metaworld-adapt-tuning`: steps x learning rate for adaptation,
+scored on validation seeds (VAL_SEED ..) with seed 0's pretrained checkpoints of the suite's
+multitask table and 10 demonstrations per new task; `choice` is the setting with the best
+validation success on the new tasks, averaged over the strategies. It chose the steps and learning
+rate of each suite's adaptation budget (`Suite.adapt_budget`). Resumable like the adaptation study.
+"""
+from pathlib import Path
+
+import numpy as np
+
+from ..envs import suite as get_suite
+from ..paths import REPO, repo_relative
+from ..pipeline import EVAL_SEED, VAL_SEED
+from .adaptation import pretrained_checkpoint, run_entries, same, summarize
+from .jobs import AdaptJob
+from .table import ResultsTable
+
+# one shared (steps, lr) for every strategy, chosen on validation seeds
+STUDY = {"strategies": (("fdp", "new_module"), ("fdp", "full"), ("dp", "full")),
+         "settings": [dict(steps=s, lr=lr) for s in (1000, 3000) for lr in (1e-4, 1e-3)],
+         "demos": 10, "episodes": 20, "old_episodes": 10}
+FAST = dict(settings=[dict(steps=10, lr=1e-4), dict(steps=10, lr=1e-3)], demos=3, episodes=2, old_episodes=1)
+
+
+def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True, command=None,
+              executor="local", address=None):
+    suite = get_suite(suite)
+    experiment = f"{suite.name}-adapt-tuning"
+    table = ResultsTable(out, experiment, budget)
+    pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
+    study = {**STUDY, **(FAST if budget == "fast" else {})}
+    new_tasks, old_tasks = tuple(suite.task_names("adapt")), tuple(suite.task_names("pretrain"))
+    batch = suite.adapt_budget[budget]["batch"]
+    data = table.header(
+        experiment=f"{experiment}: adaptation steps and learning rate on validation seeds",
+        command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --out {table.path}",
+        batch=batch, demos_per_task=study["demos"], pretrained_results=repo_relative(pretrained),
+        validation=f"{study['episodes']} episodes per new task and {study['old_episodes']} per old task on env seeds "
+                   f"{VAL_SEED}.. (never the evaluation seeds {EVAL_SEED}..)", rows={})
+    old_rows = table.old.get("rows", {})
+    jobs = {}
+    for kind, strategy in study["strategies"]:
+        ckpt = pretrained_checkpoint(pretrained, kind, 0)
+        for s in study["settings"]:
+            name = f"{kind}/{strategy}/steps {s['steps']}/lr {s['lr']:g}"
+            r = data["rows"].setdefault(name, {"kind": kind, "strategy": strategy, **s, "batch": batch,
+                                               "per_seed": []})
+            kept = [e for e in old_rows.get(name, {}).get("per_seed", [])
+                    if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt), batch=batch, **s)]
+            if kept:
+                r["per_seed"] = kept
+                summarize(r)
+                continue
+            path = table.checkpoint(f"{kind}_{strategy}_{s['steps']}_{s['lr']:g}.pt")
+            jobs[name] = AdaptJob(ckpt, strategy, new_tasks, old_tasks, 0, budget,
+                                  suite.adapt_settings(budget, study["demos"], **s), VAL_SEED, study["episodes"],
+                                  study["old_episodes"], path, suite.recipe.settle)
+    run_entries(table, jobs, lambda name: data["rows"][name], jobs_at_once, progress, executor, address)
+    scores = {}
+    for r in data["rows"].values():
+        if r["per_seed"]:
+            scores.setdefault((r["steps"], r["lr"]), []).append(r["new_success"])
+    data["mean_new_success_by_setting"] = {f"steps {s}, lr {lr:g}": round(float(np.mean(v)), 4)
+                                           for (s, lr), v in sorted(scores.items())}
+    if scores:
+        s, lr = max(scores, key=lambda k: (np.mean(scores[k]), -k[0]))  # ties: the fewer steps
+        data["choice"] = {"steps": s, "lr": lr}
+    return table.write()
+
+
+def lines(data):
+    return [f"{name:40s} new {r['new_success']:.3f}  old {r['old_success']:.3f}  train {r['train_seconds_mean']} s"
+            for name, r in data["rows"].items() if r["per_seed"]] + [f"choice: {data.get('choice')}"]

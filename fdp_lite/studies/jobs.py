@@ -1,0 +1,147 @@
+"""The studies' jobs: each a frozen dataclass that names the demonstrations it needs (`demos()`:
+(task, episodes, settle) triples, collected before any job runs) and does its work in `run()`,
+in whatever process the runner gives it, returning a JSON-able result. A job is one core's work:
+one torch thread, its environments stepped in its own process (`workers=1`)."""
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..checkpoint import load_checkpoint
+from ..envs import resolve
+from ..evaluate import evaluate
+from ..paths import repo_relative
+from ..pipeline import adapt_policy, evaluate_tasks, train_policy, trained_batch
+from ..settings import Recipe, TrainSettings
+from ..train import resolve_mode
+
+RECIPE_BEFORE = dict(settle=0)  # what checkpoints trained before a recipe field existed used
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """Train policy `kind` on `tasks` with `recipe` and `settings` (checkpoint `checkpoint`), then
+    score it on every task: once per (name, options) of `scores` (options change the sampling,
+    e.g. {"sampler": "ddpm"}; None: as trained), `episodes` per task from env seed `eval_seed`."""
+    kind: str
+    tasks: tuple
+    seed: int
+    budget: str
+    checkpoint: Path
+    recipe: Recipe
+    settings: TrainSettings
+    eval_seed: int
+    episodes: int
+    scores: tuple = (("eval", None),)
+
+    def demos(self):
+        return {(t, self.settings.demos, self.recipe.settle) for t in self.tasks}
+
+    def run(self):
+        log = train_policy(list(self.tasks), self.kind, self.budget, self.seed, self.checkpoint, progress=False,
+                           recipe=self.recipe, settings=self.settings)
+        policy = load_checkpoint(self.checkpoint, kind=self.kind)
+        res = {"seed": self.seed, "train_seconds": log["train_seconds"], "checkpoint": repo_relative(self.checkpoint),
+               "params": log["params"], "width": log["config"]["width"],
+               "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None}
+        for name, options in self.scores:
+            res[name] = evaluate_tasks(policy, list(self.tasks), self.episodes, self.eval_seed, dict(options or {}),
+                                       workers=1)
+        return res
+
+    def done(self):
+        """Whether the checkpoint exists and was trained for exactly this job (kind, seed, recipe,
+        steps, batch, demos, tasks, budget, width, components, training mode); an unreadable file
+        is not."""
+        if not Path(self.checkpoint).exists():
+            return False
+        try:
+            policy = load_checkpoint(self.checkpoint, kind=self.kind)
+        except ValueError:
+            return False
+        e, s, c = policy.extra, self.settings, policy.config
+        return (e.get("seed") == self.seed and e.get("steps") == s.steps and e.get("demos_per_task") == s.demos
+                and trained_batch(self.checkpoint, e) == s.batch
+                and {**RECIPE_BEFORE, **e.get("recipe", {})} == self.recipe.to_dict()
+                and e.get("tasks") == list(self.tasks) and e.get("budget") == self.budget
+                and (s.width is None or self.kind != "fdp" or c.width == s.width)
+                and (s.components is None or self.kind != "fdp" or c.num_components == s.components)
+                and (s.mode == "auto" or e.get("train_mode", "fp32") == resolve_mode(s.mode, s.steps)))
+
+
+@dataclass(frozen=True)
+class AdaptJob:
+    """Adapt the pretrained checkpoint `pretrained` to `new_tasks` with `strategy` and `settings`
+    (strategy None: the pretrained policy as it is, no settings), then score it on the new and the old
+    tasks."""
+    pretrained: Path
+    strategy: str
+    new_tasks: tuple
+    old_tasks: tuple
+    seed: int
+    budget: str
+    settings: TrainSettings
+    eval_seed: int
+    episodes: int
+    old_episodes: int
+    out: Path = None
+    settle: int = 0
+
+    def demos(self):
+        return {(t, self.settings.demos, self.settle) for t in self.new_tasks} if self.strategy else set()
+
+    def run(self):
+        res = {"seed": self.seed, "pretrained_checkpoint": repo_relative(self.pretrained)}
+        if self.strategy is None:
+            policy = load_checkpoint(self.pretrained)
+        else:
+            log = adapt_policy(self.pretrained, self.strategy, list(self.new_tasks), self.budget, self.seed, self.out,
+                               progress=False, settings=self.settings)
+            policy = load_checkpoint(self.out)
+            res.update({k: log[k] for k in ("steps", "batch", "lr", "train_seconds", "trainable_params", "params",
+                                            "copied_component")},
+                       checkpoint=repo_relative(self.out),
+                       final_val_mse=log["val_mse"][-1]["mse"] if log["val_mse"] else None)
+        res["new"] = evaluate_tasks(policy, list(self.new_tasks), self.episodes, self.eval_seed, workers=1)
+        res["old"] = evaluate_tasks(policy, list(self.old_tasks), self.old_episodes, self.eval_seed, workers=1)
+        return res
+
+
+@dataclass(frozen=True)
+class AloneJob:
+    """Each component of an FDP checkpoint alone (`predict_action(component=i)`), and the
+    composition, on every task."""
+    checkpoint: Path
+    tasks: tuple
+    seed: int
+    episodes: int
+
+    def demos(self):
+        return set()
+
+    def run(self):
+        policy = load_checkpoint(self.checkpoint, kind="fdp")
+        suite, tasks = resolve(list(self.tasks))
+        out = {}
+        labels = [(f"component {i}", {"component": i}) for i in range(policy.num_components)] + [("composed", None)]
+        for label, options in labels:
+            out[label] = {}
+            for task in tasks:
+                r = evaluate(policy, task, self.episodes, seed=self.seed, progress=False, options=options, workers=1,
+                             suite=suite)
+                out[label][task] = {"successes": r["successes"], "episodes": r["episodes"],
+                                    "success_rate": r["success_rate"], "ci95": [round(x, 3) for x in r["ci95"]]}
+            out[label]["mean_success"] = float(np.mean([out[label][t]["success_rate"] for t in tasks]))
+        return {"checkpoint": repo_relative(self.checkpoint), "episodes": self.episodes, "rows": out}
+
+
+def run_job(job):
+    """A job in a worker process (or, for a single job, this one): one torch thread, as the studies'
+    tables record (`threads_per_job`)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return job.run()
+    finally:
+        torch.set_num_threads(threads)

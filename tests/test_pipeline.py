@@ -1,0 +1,169 @@
+"""One run, for either suite (fdp_lite.pipeline and the train / adapt commands): what training and
+adapting write, the suite resolved from the tasks, and their bad input."""
+import json
+
+import pytest
+import torch
+
+from fdp_lite.__main__ import main
+from fdp_lite.checkpoint import load_checkpoint, save_checkpoint
+from fdp_lite.data import collect
+from fdp_lite.envs import suite
+from fdp_lite.evaluate import evaluate
+from fdp_lite.paths import REPO
+from fdp_lite.pipeline import POLICY, VAL_SEED, adapt_policy, policy_config, train_policy
+from fdp_lite.policies import PolicyConfig, make_policy
+
+SMALL = PolicyConfig(obs_dim=5, action_dim=3, width=16, depth=1, num_components=3)
+
+
+@pytest.fixture(scope="module")
+def demos_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("demos")
+    for task in ("reach", "cube-blue"):
+        collect(task, 3, seed=0, out=d / f"{task}.npz", progress=False)
+    return d
+
+
+# -- training ------------------------------------------------------------------------------------
+def test_train_writes_checkpoint_and_log(demos_dir, tmp_path):
+    out = tmp_path / "fdp.pt"
+    log = train_policy("reach", "fdp", "fast", seed=0, out=out, demos_dir=demos_dir, progress=False)
+    saved = json.loads((tmp_path / "fdp.pt.log.json").read_text())
+    assert saved["steps"] == len(saved["loss"]) == 20 and saved["val_episodes"] == 1
+    assert [v["step"] for v in saved["val_mse"]] == [10, 20]
+    policy = load_checkpoint(out, kind="fdp")
+    assert policy.num_params() == log["params"] and policy.extra["tasks"] == ["reach"]
+    assert policy.extra["recipe"] == suite("arm").recipe.to_dict() and policy.extra["suite"] == "arm"
+    assert not torch.allclose(policy.normalizer.obs_scale, torch.ones(55))  # fitted to the demonstrations
+
+
+def test_train_takes_typed_recipe_and_settings(demos_dir, tmp_path):
+    arm = suite("arm")
+    log = train_policy("reach", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=demos_dir, progress=False,
+                       recipe=arm.recipe.replace(action="joint_abs"),
+                       settings=arm.train_settings("fast", steps=6, val_points=3, width=64))
+    policy = load_checkpoint(tmp_path / "dp.pt", kind="dp")
+    assert log["steps"] == len(log["loss"]) == 6 and policy.extra["recipe"]["action"] == "joint_abs"
+    default = policy_config("dp", dict(obs_dim=55, action_dim=7), arm).width  # DP matched to a width-128 FDP
+    assert policy.config.action_relative_to == () and 64 < policy.config.width < default  # ... to a width-64 one
+    with pytest.raises(ValueError, match=r"recipe, settings: got dict, TrainSettings"):
+        train_policy("reach", "dp", "fast", recipe={"action": "joint_abs"}, demos_dir=demos_dir, progress=False)
+
+
+def test_held_out_tasks_for_pretraining_warn(demos_dir, tmp_path):
+    with pytest.warns(UserWarning, match=r"tasks: \['cube-blue'\] are held out for adaptation"):
+        train_policy("reach,cube-blue", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=demos_dir, progress=False)
+
+
+def test_no_demonstrations_found(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"demos: no demonstrations found for task 'stack'"):
+        train_policy("stack", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=tmp_path, progress=False)
+    with pytest.raises(SystemExit) as e:  # the CLI turns it into a usage error
+        main(["train", "--tasks", "stack", "--policy", "dp", "--budget", "fast", "--demos", str(tmp_path)])
+    assert e.value.code == 2
+
+
+def test_unknown_policy_and_tasks_of_two_suites(tmp_path):
+    with pytest.raises(ValueError, match=r"policy: got 'gpt', expected one of"):
+        train_policy("reach", "gpt", "fast", out=tmp_path / "x.pt", progress=False)
+    with pytest.raises(ValueError, match=r"tasks of the arm and MetaWorld suites, expected tasks of one suite"):
+        train_policy(["reach", "door-open"], "dp", "fast", progress=False)
+
+
+def test_checkpoint_of_another_policy_type(tmp_path):
+    path = save_checkpoint(tmp_path / "sdp.pt", make_policy("sdp", PolicyConfig(obs_dim=55, action_dim=7, width=16)))
+    with pytest.raises(ValueError, match=r"kind: got a 'sdp' checkpoint .* expected 'fdp'"):
+        load_checkpoint(path, kind="fdp")
+
+
+def test_checkpoint_with_mismatched_observation_size():
+    policy = make_policy("dp", PolicyConfig(obs_dim=30, action_dim=7, width=16))
+    with pytest.raises(ValueError, match=r"got a policy with obs_dim 30, action_dim 7, expected obs_dim 55"):
+        evaluate(policy, "reach", 1, progress=False)
+
+
+def test_train_on_metaworld_records_the_suite_and_its_action_space(trained):
+    policy = load_checkpoint(trained["metaworld_fdp"], kind="fdp")
+    c = policy.config
+    assert policy.extra["suite"] == "metaworld" and policy.extra["tasks"] == ["door-open", "drawer-open"]
+    assert (c.obs_dim, c.action_dim, c.action_space, c.action_relative_to) == (39, 4, "delta", ())
+    assert policy.extra["recipe"] == suite("metaworld").recipe.to_dict()
+    r = evaluate(policy, "door-open", 2, seed=VAL_SEED, progress=False)
+    assert r["episodes"] == 2 and len(r["ci95"]) == 2
+
+
+def test_train_tasks_must_be_of_the_suite(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--tasks", "door-open", "--policy", "dp", "--budget", "fast"])  # --suite arm by default
+    assert e.value.code == 2 and "not tasks of the --suite 'arm' (pass --suite metaworld" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--suite", "metaworld", "--tasks", "door-opne", "--policy", "dp", "--budget", "fast"])
+    assert e.value.code == 2 and "door-open, drawer-open, assembly" in capsys.readouterr().err
+
+
+# -- adapting ------------------------------------------------------------------------------------
+def test_adapt_new_module_keeps_the_pretrained_components(trained, tmp_path):
+    log = adapt_policy(trained["fdp"], "new_module", ["cube-blue"], budget="fast", out=tmp_path / "a.pt",
+                       progress=False, demos=3)
+    old, new = load_checkpoint(trained["fdp"]), load_checkpoint(tmp_path / "a.pt", kind="fdp")
+    assert new.num_components == old.num_components + 1 and new.extra["strategy"] == "new_module"
+    assert new.extra["tasks"] == ["cube-blue"] and new.extra["pretrain_tasks"] == ["reach", "stack"]
+    for name, value in old.components.state_dict().items():
+        assert torch.equal(new.components.state_dict()[name], value), name
+    for name, value in old.normalizer.state_dict().items():  # the pretrained normalizer is kept
+        assert torch.equal(new.normalizer.state_dict()[name], value), name
+    assert log["trainable_params"] == sum(p.numel() for p in [*new.added.parameters(), *new.router.parameters()])
+    assert 0 <= log["copied_component"] < old.num_components and len(log["loss"]) == log["steps"]
+
+
+def test_adapt_on_metaworld_adds_a_component(trained, tmp_path):
+    log = adapt_policy(trained["metaworld_fdp"], "new_module", ["door-close"], budget="fast", out=tmp_path / "n.pt",
+                       progress=False, demos=3)
+    adapted = load_checkpoint(tmp_path / "n.pt", kind="fdp")
+    assert log["suite"] == "metaworld" and log["pretrain_tasks"] == ["door-open", "drawer-open"]
+    assert adapted.config.num_components == POLICY["num_components"] + 1
+
+
+def test_adapt_command_prints_its_summary(trained, tmp_path, capsys):
+    out = tmp_path / "r.pt"
+    assert main(["adapt", "--checkpoint", str(trained["fdp"]), "--strategy", "router", "--tasks", "cube-blue",
+                 "--demos", "3", "--budget", "fast", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["strategy"] == "router" and summary["checkpoint"] == str(out) and out.exists()
+    assert summary["trainable_params"] < summary["params"] / 10
+
+
+def test_bad_adaptation_commands_are_usage_errors(trained, tmp_path, capsys):
+    from fdp_lite import cli
+    from fdp_lite.adapt import STRATEGIES
+
+    assert cli.STRATEGIES == STRATEGIES
+    small = save_checkpoint(tmp_path / "small.pt", make_policy("fdp", SMALL), extra={"tasks": ["reach", "stack"]})
+    common = ["--tasks", "cube-blue", "--demos", "3", "--budget", "fast", "--out", str(tmp_path / "x.pt")]
+    for argv, words in (
+            (["--checkpoint", str(trained["dp"]), "--strategy", "new_module"], ["new_module", "'dp'", "FDP"]),
+            (["--checkpoint", str(trained["fdp"]), "--strategy", "lora"], ["--strategy", "lora"]),
+            (["--checkpoint", str(trained["single"]), "--strategy", "full"], ["['reach']", "pretrained multitask"]),
+            (["--checkpoint", str(small), "--strategy", "full"], ["obs_dim 5", "obs_dim 55"]),
+            (["--checkpoint", str(tmp_path / "none.pt"), "--strategy", "full"], ["none.pt"])):
+        with pytest.raises(SystemExit) as err:
+            main(["adapt", *argv, *common])
+        msg = capsys.readouterr().err
+        assert err.value.code == 2 and all(w in msg for w in words), msg
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_adapting_across_suites_is_refused(trained, tmp_path):
+    with pytest.raises(ValueError, match=r"got a policy trained on the MetaWorld suite \(door-open, drawer-open\), "
+                                         r"expected one trained on the arm suite"):
+        adapt_policy(trained["metaworld_fdp"], "router", ["cube-blue"], budget="fast", out=tmp_path / "a.pt",
+                     progress=False, demos=3)
+    arm = REPO / "data/checkpoints/arm_multitask/fdp_s0.pt"
+    with pytest.raises(ValueError, match=r"got a policy trained on the arm suite .*, expected one trained on the "
+                                         r"MetaWorld suite"):
+        adapt_policy(arm, "router", ["door-close"], budget="fast", out=tmp_path / "b.pt", progress=False, demos=3)
+    with pytest.raises(SystemExit) as e:  # the CLI's default tasks are the --suite's held-out ones
+        main(["adapt", "--suite", "metaworld", "--checkpoint", str(arm), "--strategy", "router", "--budget", "fast",
+              "--out", str(tmp_path / "c.pt")])
+    assert e.value.code == 2
