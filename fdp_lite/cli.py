@@ -252,11 +252,13 @@ def eval_command(args):
     """Success rates of a checkpoint (or the experts) on arm or MetaWorld tasks, with 95% intervals."""
     import numpy as np
 
-    from .evaluate import evaluate, load_agent  # dm_control
+    from .envs import resolve
+    from .evaluate import evaluate, load_agent  # torch
 
+    suite, tasks = resolve(args.tasks)  # tasks of one suite, checked before any episode
     agent = load_agent(args.checkpoint)
-    results = [evaluate(agent, t, args.episodes, args.seed, video_dir=args.video, progress=not args.json)
-               for t in args.tasks]
+    results = [evaluate(agent, t, args.episodes, args.seed, video_dir=args.video, progress=not args.json, suite=suite)
+               for t in tasks]
     if args.json:
         print(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed,
                           "results": [{k: r[k] for k in ("task", "episodes", "successes", "success_rate", "ci95",

@@ -100,8 +100,9 @@ class PolicyAgent:
             self.images[i] = deque([env.image_obs()] * self.To, maxlen=self.To)
 
     def watch(self, i, env):
-        """The evaluator's hook on in-process environments, after each action episode i's env executes:
-        an image policy keeps env.image_obs() then, for the observe(i, obs) of that step."""
+        """The evaluator's hook on in-process environments (a LocalVecEnv hook), called with episode i's
+        env after its reset and after each action it executes: an image policy keeps env.image_obs()
+        then, for the observe(i, obs) of that step (reset(i, ...) drops what came before it)."""
         if i in self.frames:
             self.frames[i].append(env.image_obs())
 
@@ -276,8 +277,8 @@ class _Plan:
 
 
 def _run(agent, vec, plan):
-    """Play `plan`'s episodes with `agent` on `vec` (a vecenv.VecEnv or LocalVecEnv; episode i is
-    its environment i) and return `evaluate`'s dict."""
+    """Play `plan`'s episodes with `agent` on `vec` (a vecenv.VecEnv or LocalVecEnv: episode i on its
+    environment i), group after group of `plan.at_once` episodes in lockstep, and return `evaluate`'s dict."""
     ids = list(range(plan.n))
     agent.check(vec.envs.get(0, vec), vec.task)  # an environment here, else the VecEnv (its dims)
     lengths, success = {}, {}

@@ -314,7 +314,7 @@ class LocalVecEnv:
 
     Beyond VecEnv: `envs[i]`, the environment of id i (the experts and image policies read it), and
     `hooks`, each called as hook(i, env) after every reset and after every action executed (video
-    frames, camera images). With no hooks, stepping is VecEnv's worker code (`_play`) run here."""
+    frames, camera images). The stepping is the workers' code (`_play`), run here."""
 
     workers = 1
 
@@ -355,7 +355,7 @@ class LocalVecEnv:
             raise RuntimeError(f"{self!r}: used after close()")
         for i in per_env:
             if i not in self.envs:
-                raise ValueError(f"environment id: got {i!r}, expected one of {_span(list(self.envs))}")
+                raise ValueError(f"environment id: got {i!r}, expected {_span(list(self.envs))}")
         if len({id(self.envs[i]) for i in per_env}) < len(per_env):
             raise ValueError(f"environment ids: got {sorted(per_env)}, ids that share one environment, expected "
                              f"ids of distinct environments (play episodes sharing one environment one after another)")
@@ -373,7 +373,7 @@ class LocalVecEnv:
 
 
 def _span(ids):
-    return f"[0, {len(ids)})" if ids == list(range(len(ids))) else str(ids)
+    return f"an integer in [0, {len(ids)})" if ids == list(range(len(ids))) else f"one of {ids}"
 
 
 _POOLS = {}  # (task, action_space, workers) -> VecEnv, the most recently used last

@@ -8,8 +8,9 @@ It was run on the library as of commit b2666c4, before the per-chunk caching of 
 import sys
 
 import torch
-from fdp_lite.experiments import arm_config
 
+from fdp_lite.envs import suite
+from fdp_lite.pipeline import policy_config
 from fdp_lite.policies import PolicyConfig, make_policy
 
 SIZES = dict(obs_dim=55, action_dim=7)
@@ -32,18 +33,18 @@ def outputs(kind, cfg, batch, **options):
 
 def cases():
     """name -> (kind, config, batch, sample options)."""
-    fdp = arm_config("fdp", SIZES)
+    fdp = policy_config("fdp", SIZES, suite("arm"))
     return {
         "fdp_arm_ddim": ("fdp", fdp, 9, {}),
         "fdp_arm_ddpm": ("fdp", fdp, 3, {"sampler": "ddpm"}),
         "fdp_arm_ddim_eta1": ("fdp", fdp, 3, {"eta": 1.0}),
         "fdp_arm_component1": ("fdp", fdp, 3, {"component": 1}),
         "fdp_arm_mask": ("fdp", fdp, 3, {"mask": [True, False, True, False]}),
-        "dp_arm_ddim": ("dp", arm_config("dp", SIZES), 9, {}),
+        "dp_arm_ddim": ("dp", policy_config("dp", SIZES, suite("arm")), 9, {}),
         "fdp_eps_affine": ("fdp", fdp.replace(prediction="epsilon", router_mode="affine", action_relative_to=()), 4,
                            {}),
         "fdp_added": ("fdp", fdp.replace(num_components=5, added_components=1), 4, {}),
-        "sdp_arm": ("sdp", arm_config("sdp", SIZES), 4, {}),
+        "sdp_arm": ("sdp", policy_config("sdp", SIZES, suite("arm")), 4, {}),
         "fdp_unet": ("fdp", PolicyConfig(obs_dim=5, action_dim=2, net="unet", unet_dims=(16, 32), num_components=2), 3,
                      {}),
     }

@@ -13,14 +13,9 @@ LINE = re.compile(r"^(component \d+|all \(composed\)): success (\S+), (\d+) step
 
 
 @pytest.fixture(scope="module")
-def checkpoints(tmp_path_factory):
-    """A tiny FDP and a tiny DP checkpoint (fast budget: 3 demos, 20 steps; a few seconds)."""
-    from fdp_lite.experiments import train_arm
-
-    root = tmp_path_factory.mktemp("ckpt")
-    for kind in ("fdp", "dp"):
-        train_arm(f"{TASK},cube-red", kind, "fast", seed=0, out=root / f"{kind}.pt", progress=False)
-    return {"fdp": root / "fdp.pt", "dp": root / "dp.pt"}
+def checkpoints(trained):
+    """The session's tiny FDP and DP checkpoints (fast budget, trained on reach and stack)."""
+    return {"fdp": trained["fdp"], "dp": trained["dp"]}
 
 
 @pytest.fixture(scope="module")

@@ -148,7 +148,7 @@ def test_episodes_0_is_a_usage_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["collect", "--task", "nope", "--episodes", "1", "--out", str(tmp_path / "d.npz")])
     assert e.value.code == 2
-    assert "task: got 'nope', expected an arm task (" in capsys.readouterr().err  # or a MetaWorld task
+    assert "task: got 'nope'" in capsys.readouterr().err  # the message itself: tests/test_suites.py
     with pytest.raises(SystemExit):
         main(["collect", "--task", "reach", "--episodes", "2", "--out", str(tmp_path / "d.txt")])
 

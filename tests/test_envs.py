@@ -231,7 +231,8 @@ def test_home_qpos_is_what_ik_finds():
     env = env_of("reach")
     try:
         q = env.solve_home()
-        assert np.array_equal(q, arm.HOME_QPOS)  # the constant is the IK solution, to the last bit
+        # the constant is the IK solution, to rounding (CPUs differ in the last bit: 1e-16 seen on an AMD EPYC)
+        assert np.allclose(q, arm.HOME_QPOS, rtol=0, atol=1e-12)
         pos, _ = env.hand_pose(q)
         assert np.linalg.norm(pos - np.array(arm.HOME_PINCH_POS)) < 1e-3
     finally:

@@ -158,7 +158,8 @@ def test_light_imports_stay_light():
     import subprocess
     import sys
 
-    code = ("import sys, fdp_lite, fdp_lite.envs, fdp_lite.cli; fdp_lite.envs.suites(); heavy = {'torch'} & set(sys.modules); "
-            "import fdp_lite.data; heavy |= {'dm_control', 'metaworld'} & set(sys.modules); sys.exit(str(heavy) if heavy else 0)")
+    code = ("import sys, fdp_lite, fdp_lite.envs, fdp_lite.cli; fdp_lite.envs.suites(); "
+            "heavy = {'torch'} & set(sys.modules); import fdp_lite.data; "
+            "heavy |= {'dm_control', 'metaworld'} & set(sys.modules); sys.exit(str(heavy) if heavy else 0)")
     result = subprocess.run([sys.executable, "-c", code], timeout=120, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

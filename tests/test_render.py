@@ -112,7 +112,7 @@ def test_render_rejects_bad_arguments(tmp_path, capsys):
     class Args:
         task, seed, out, checkpoint, components = "nope", 0, "build/x.html", None, False
 
-    with pytest.raises(ValueError, match=r"task: got 'nope'.*cube-red"):
+    with pytest.raises(ValueError, match=r"task: got 'nope'"):
         cli.render_command(Args)
     with pytest.raises(ValueError, match="recordings"):
         replay.replay_html([], "build/x.html")
@@ -233,10 +233,11 @@ def test_exported_page_renders_in_headless_chromium(rendered, tmp_path):
         pytest.skip("no chromium or chromium-browser on PATH (.ci/run installs it with apt)")
     proc, out = rendered
     assert proc.returncode == 0, proc.stderr[-2000:]
+    from fdp_lite.envs import suite
     from fdp_lite.viz import scene3d
 
     vis = scene3d.viewer(reset=True)  # the same page with nothing drawn: sky, grid, axes
-    scene3d.set_camera(vis, suite('arm').camera[0])
+    scene3d.set_camera(vis, suite("arm").camera[0])
     empty = tmp_path / "build" / "empty.html"
     empty.parent.mkdir(parents=True, exist_ok=True)
     empty.write_text(vis.static_html(), encoding="utf-8")

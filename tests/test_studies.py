@@ -14,7 +14,7 @@ import pytest
 from fdp_lite import studies
 from fdp_lite.__main__ import main
 from fdp_lite.envs import suite
-from fdp_lite.studies import adaptation, adapt_tuning, components, multitask, recipe
+from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe
 from fdp_lite.studies.table import ResultsTable
 
 TIMINGS = {"train_seconds", "eval_seconds", "checkpoint", "train_seconds_mean", "train_seconds_max"}

@@ -39,7 +39,8 @@ def test_a_suite_is_resolved_once_from_task_names():
 def test_the_unknown_task_message_names_every_suites_tasks():
     """Made once, by the suites: every command that takes a task name passes it on."""
     with pytest.raises(ValueError, match=r"task: got 'lift', expected an arm task \(cube-red, place-low, reach, "
-                                         r"stack, cube-blue, place-high\) or a MetaWorld task \(door-open, .*window-open\)"):
+                                         r"stack, cube-blue, place-high\) or a MetaWorld task \(door-open, "
+                                         r".*window-open\)"):
         suite_of_task("lift")
     with pytest.raises(ValueError, match=r"task: got 'door-opn', expected a MetaWorld task: door-open, drawer-open"):
         suite("metaworld").check_task("door-opn")

@@ -152,7 +152,7 @@ def test_a_local_vec_env_may_share_one_environment_between_ids_played_in_turn():
     assert vec.n == 3 and vec.envs[2] is env and set(vec.reset({1: 0})) == {1}
     with pytest.raises(ValueError, match=r"environment ids: got \[0, 2\], ids that share one environment"):
         vec.reset({0: 0, 2: 1})
-    with pytest.raises(ValueError, match=r"environment id: got 3, expected one of \[0, 3\)"):
+    with pytest.raises(ValueError, match=r"environment id: got 3, expected an integer in \[0, 3\)"):
         vec.step_chunks({3: np.zeros((1, 7))})
     frames = []
     vec = vecenv.LocalVecEnv([env], hooks=[lambda i, e: frames.append((i, e.t))])

@@ -66,7 +66,8 @@ def load(module):
 
 class ArmSuite(Suite):
     def make_env(self, task, action_space=None, seed=None):
-        return load("arm").make_env(self.check_task(task), seed=seed, action_space=self.check_action_space(action_space))
+        space = self.check_action_space(action_space)
+        return load("arm").make_env(self.check_task(task), seed=seed, action_space=space)
 
     def make_expert(self, task, seed=None):
         return load("experts").make_expert(self.check_task(task), seed=seed)

@@ -206,7 +206,8 @@ class MetaWorldSuite(Suite):
 
 
 METAWORLD = MetaWorldSuite(
-    name="metaworld", title="MetaWorld", tasks={**dict.fromkeys(MULTITASK, "pretrain"), **dict.fromkeys(ADAPT, "adapt")},
+    name="metaworld", title="MetaWorld",
+    tasks={**dict.fromkeys(MULTITASK, "pretrain"), **dict.fromkeys(ADAPT, "adapt")},
     obs_dim=OBS_DIM, action_spaces={"delta": ACTION_DIM}, recipe=RECIPE, recipe_reason=RECIPE_REASON,
     recipe_actions=("delta",), budget=BUDGET, adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION,
     multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
