@@ -42,7 +42,9 @@ def task_list(text):
     if not names:
         raise argparse.ArgumentTypeError(f"got {text!r}, expected comma-separated task names")
     try:
-        return [suite_of_task(t) and t for t in names]
+        for t in names:
+            suite_of_task(t)  # an unknown task: the suites' message
+        return names
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
@@ -293,9 +295,9 @@ def render_expert(args):
     from .envs import suite_of_task
     from .viz.replay import check_out, record_expert, replay_html  # meshcat, mujoco
 
-    suite_of_task(args.task)
+    suite = suite_of_task(args.task)
     out = check_out(args.out, "--out")
-    rec = record_expert(args.task, args.seed)
+    rec = record_expert(args.task, args.seed, suite)
     page = replay_html(rec, out)
     legend = ", ".join(f"{k}: rgb{tuple(round(c, 2) for c in v)}" for k, v in page.colors.items())
     print(f"{page.path}: {page.frames} frames at {page.fps} fps, {page.path.stat().st_size / 1e6:.1f} MB "
@@ -310,13 +312,13 @@ def render_components(args):
     from .viz.components import components_html  # meshcat, mujoco
     from .viz.replay import check_out
 
-    suite_of_task(args.task)
+    suite = suite_of_task(args.task)
     out = check_out(args.out, "--out")
     try:
         policy = load_checkpoint(args.checkpoint)
     except FileNotFoundError as e:
         raise ValueError(f"--checkpoint: got {args.checkpoint!r}, expected an existing checkpoint file") from e
-    info = components_html(policy, args.task, args.seed, out)
+    info = components_html(policy, args.task, args.seed, out, suite=suite)
     chunks_page, rollouts_page = info["files"]
     print(f"{chunks_page}: one sampled chunk's hand path per label ({len(info['labels'])} labels; task {args.task}, "
           f"seed {args.seed}), {chunks_page.stat().st_size / 1e6:.1f} MB")

@@ -54,7 +54,10 @@ def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plot
     kernel_env = {**os.environ, "FDP_BUDGET": budget, "FDP_NOTEBOOK": name,
                   "FDP_INLINE_PLOTS": "1" if inline_plots else "0", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
                   **(env or {})}
-    client = NotebookClient(nb, timeout=CELL_TIMEOUT[budget], kernel_name="python3",
+    # the kernel is stopped at once when the last cell is done (SIGKILL to its process group: the meshcat
+    # server and vector-env workers it started go with it); its outputs and files are all in by then, and
+    # a graceful shutdown waited 1-3 s per notebook for the interpreter's teardown
+    client = NotebookClient(nb, timeout=CELL_TIMEOUT[budget], kernel_name="python3", shutdown_kernel="immediate",
                             resources={"metadata": {"path": str(path.parent)}})
     if progress is not None:
         progress.reset(total=len(code_cells))

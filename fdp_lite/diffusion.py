@@ -57,10 +57,10 @@ class NoiseSchedule:
 
     def q_sample(self, x0, t, noise):
         """Forward noising: x_t for a batch of clean samples x0 (B, ...) at integer steps t (B,)."""
-        ab = self._ab(t, x0)
+        ab = self.alpha_bar_like(t, x0)
         return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
 
-    def _ab(self, t, x):
+    def alpha_bar_like(self, t, x):
         """ᾱ_t for an integer step or a (B,) tensor of steps, shaped to broadcast against x."""
         if torch.is_tensor(t) and t.dim() > 0:
             return self.alphas_cumprod.to(x.device)[t].view(-1, *([1] * (x.dim() - 1)))
@@ -70,7 +70,7 @@ class NoiseSchedule:
         """(√ᾱ_t, √(1-ᾱ_t)): Python floats for an integer step (no tensor work per denoising step),
         tensors shaped to broadcast against x for a (B,) tensor of steps."""
         if torch.is_tensor(t) and t.dim() > 0:
-            ab = self._ab(t, x)
+            ab = self.alpha_bar_like(t, x)
             return ab.sqrt(), (1 - ab).sqrt()
         ab = self._ab_float(t)
         return math.sqrt(ab), math.sqrt(1 - ab)

@@ -31,7 +31,6 @@ chunk per episode); with a deterministic agent both give identical results. Poli
 comes from a torch generator seeded with `seed`, so a run is reproducible, but the batched and
 sequential runs draw different noise for a stochastic policy.
 """
-import math
 import multiprocessing as mp
 import time
 from collections import deque
@@ -45,22 +44,8 @@ from tqdm.auto import tqdm
 from .checkpoint import load_checkpoint
 from .envs import suite as named_suite
 from .envs import suite_of_task
+from .stats import wilson_interval  # noqa: F401  (evaluate's intervals; imported from here by the exercises)
 from .vecenv import LocalVecEnv, check_workers, vector_env
-
-
-def wilson_interval(successes, n, z=1.96):
-    """The Wilson score interval (low, high) for `successes` out of `n` (95% for z = 1.96)."""
-    if not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"n: got {n!r}, expected an integer >= 1")
-    if not 0 <= successes <= n:
-        raise ValueError(f"successes: got {successes!r}, expected 0 <= successes <= n={n}")
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    high = 1.0 if successes == n else min(1.0, centre + half)
-    return low, high
 
 
 # -- agents: what the evaluator asks for each chunk -----------------------------------------------
@@ -257,7 +242,7 @@ def _check_args(task, episodes, seed, suite, video_dir, video_episodes):
         raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: got {seed!r}, expected an integer >= 0")
-    if video_dir and video_episodes and suite.name == "metaworld":
+    if video_dir and video_episodes and not suite.videos:
         raise ValueError(f"video_dir: got {str(video_dir)!r} for the {suite.title} task {task!r}, expected None "
                          f"({suite.title} episodes are not recorded as videos yet)")
     return suite, task, int(episodes), int(seed)

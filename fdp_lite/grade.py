@@ -61,12 +61,13 @@ def fill_solutions(nb):
     return nb
 
 
-def grade(path, budget="fast", out_dir=None):
+def grade(path, budget="fast", out_dir=None, inline_plots=False, env=None):
     """Execute a notebook and collect its exercises' results.
 
     Returns {"notebook", "status" (the run's: ok / FAILED), "error", "seconds", "headline", "exercises":
     [{"exercise", "status", "message", "what"}], "passed": bool}. The executed notebook is written to
-    `out_dir` (default: a temporary folder, removed).
+    `out_dir` (default: a temporary folder, removed). `inline_plots` and `env` (more variables for the
+    kernel) go to the course runner, as in `run_notebook`.
     """
     path = Path(path)
     if not path.is_file():
@@ -76,8 +77,8 @@ def grade(path, budget="fast", out_dir=None):
         results = Path(tmp) / "results.jsonl"
         # the graded run writes its outputs (plots, pages, checkpoints) into the temporary folder:
         # grading leaves the learner's build/ alone, and two grades can run side by side
-        run = run_notebook(path, budget, out_dir=Path(out_dir or tmp),
-                           env={GRADE_FILE: str(results), "FDP_BUILD_DIR": str(Path(tmp) / "build")})
+        run = run_notebook(path, budget, out_dir=Path(out_dir or tmp), inline_plots=inline_plots,
+                           env={**(env or {}), GRADE_FILE: str(results), "FDP_BUILD_DIR": str(Path(tmp) / "build")})
         got = {}
         if results.exists():
             for line in results.read_text().splitlines():

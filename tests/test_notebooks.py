@@ -1,44 +1,43 @@
 """Every notebook runs top to bottom at the fast budget, through the course runner itself: as
 committed (every exercise a stub: 'not attempted', and the notebook goes on with the reference
-answers) and with the reference answers pasted into its exercise cells (`grade` passes, exit 0)."""
+answers; `grade` exits 1) and with the reference answers pasted into its exercise cells (`grade`
+passes, exit 0). Each variant runs once per session (tests/notebook_runs.py); the tests on what a
+run leaves (its exported page, its saved size with inline plots) read those runs."""
 import json
 import re
-from concurrent.futures import ThreadPoolExecutor
 
 import nbformat
 import pytest
+from notebook_runs import executed
 
 from fdp_lite.__main__ import main
-from fdp_lite.course import notebooks
+from fdp_lite.course import export_html, notebooks
 from fdp_lite.exercises._check import for_notebook
-from fdp_lite.grade import exercise_cells, fill_solutions, grade, notebook_number
+from fdp_lite.grade import exercise_cells, notebook_number
 
 NOTEBOOK_LIMIT_S = 90
 
 
 @pytest.mark.parametrize("path", notebooks(), ids=lambda p: p.stem)
-def test_notebook_runs_as_committed_and_with_the_reference_answers(path, tmp_path, capsys):
-    """Two runs side by side, one kernel per core (grade gives each its own build folder): the
-    committed notebook (every exercise 'not attempted') and a copy with the reference answers
-    pasted in, graded through the command (every exercise 'passed', exit code 0)."""
-    filled = tmp_path / "filled" / path.name
-    filled.parent.mkdir()
-    nbformat.write(fill_solutions(nbformat.read(path, as_version=4)), filled)
-    with ThreadPoolExecutor(2) as pool:
-        as_committed = pool.submit(grade, path, "fast", out_dir=tmp_path)
-        answered = pool.submit(main, ["grade", str(filled), "--json"])
-        result, code = as_committed.result(), answered.result()
+def test_notebook_runs_as_committed_and_with_the_reference_answers(path, tmp_path_factory):
+    """Two runs side by side, one kernel per core, each through `python -m fdp_lite grade`: the committed
+    notebook (every exercise 'not attempted', in the notebook's output and in the command's table;
+    exit code 1) and a copy with the reference answers pasted in (--json: every exercise 'passed',
+    exit code 0)."""
+    runs = executed(path.stem, tmp_path_factory)
+    result = runs.committed.result
     assert result["status"] == "ok", result["error"]
     assert result["seconds"] < NOTEBOOK_LIMIT_S, f"{path.stem} took {result['seconds']} s"
     assert result["headline"], f"{path.stem} recorded no headline number (fdp_lite.report.headline)"
     assert result["exercises"] and {r["status"] for r in result["exercises"]} == {"not attempted"}, result
     assert not result["passed"]
-    executed = nbformat.read(tmp_path / path.name, as_version=4)
-    text = "".join(o.get("text", "") for c in executed.cells if c.cell_type == "code" for o in c.outputs)
-    assert text.count("[not attempted yet] exercise") == len(result["exercises"])
-    with_answers = json.loads(capsys.readouterr().out)
+    assert runs.committed.output_text().count("[not attempted yet] exercise") == len(result["exercises"])
+    rows = [line for line in runs.committed.out.splitlines() if "not attempted" in line]
+    assert runs.committed.code == 1 and len(rows) == len(result["exercises"]), runs.committed.out
+    assert all(r["exercise"] in line for r, line in zip(result["exercises"], rows)), runs.committed.out
+    with_answers = json.loads(runs.answered.out)
     assert [r["status"] for r in with_answers["exercises"]] == ["passed"] * len(result["exercises"]), with_answers
-    assert code == 0 and with_answers["status"] == "ok"
+    assert runs.answered.code == 0 and with_answers["status"] == "ok"
 
 
 def test_notebooks_are_committed_clean_with_stubs():
@@ -65,11 +64,6 @@ def test_every_notebook_has_the_same_notation_box():
     assert "**K** is the number of FDP components" in next(iter(boxes.values()))
 
 
-def test_grade_exits_1_on_a_committed_notebook(capsys):
-    assert main(["grade", str(notebooks("00")[0])]) == 1
-    assert "not attempted" in capsys.readouterr().out
-
-
 def _write(directory, name, sources):
     nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(s) for s in sources])
     nbformat.write(nb, directory / name)
@@ -85,6 +79,17 @@ def test_a_failing_notebook_names_its_cell_and_fails_the_command(tmp_path, capsy
     assert "01_good" in out and "FAILED" in out
 
 
+def test_course_exports_every_executed_notebook_as_an_html_page(tmp_path, capsys, monkeypatch):
+    """The command's part: each executed notebook exported to build/html/ (the folder printed), exit 0
+    when every notebook ran; what a page holds is checked on notebook 00's below."""
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    _write(tmp_path, "01_a.ipynb", ["print('hello')"])
+    assert main(["course", "--budget", "fast", "--dir", str(tmp_path)]) == 0
+    page = tmp_path / "build" / "html" / "01_a.html"
+    assert str(page.parent) in capsys.readouterr().out
+    assert "hello" in page.read_text()
+
+
 def test_only_selects_and_rejects(tmp_path):
     _write(tmp_path, "01_a.ipynb", ["x = 1"])
     _write(tmp_path, "02_b.ipynb", ["x = 1"])
@@ -93,29 +98,26 @@ def test_only_selects_and_rejects(tmp_path):
         notebooks("7", tmp_path)
 
 
-def test_a_saved_notebook_with_inline_plots_stays_small_at_the_default_viewer_asset(tmp_path):
+def test_a_saved_notebook_with_inline_plots_stays_small_at_the_default_viewer_asset(tmp_path_factory):
     """JupyterLab's default here: rerun's viewer served by the kernel on localhost, so a saved notebook holds
-    only references (RERUN_NOTEBOOK_ASSET=inline would embed ~23 MB per plot: 03 measured 231 MB)."""
-    from fdp_lite.course import run_notebook
-
-    path = notebooks("03")[0]
-    record = run_notebook(path, "fast", out_dir=tmp_path, inline_plots=True,
-                          env={"FDP_BUILD_DIR": str(tmp_path / "build"), "RERUN_NOTEBOOK_ASSET": "serve-local"})
-    assert record["status"] == "ok", record["error"]
-    executed = nbformat.read(tmp_path / path.name, as_version=4)
-    widgets = [o for c in executed.cells if c.cell_type == "code" for o in c.outputs
+    only references (RERUN_NOTEBOOK_ASSET=inline would embed ~23 MB per plot: 03 measured 231 MB). Notebook
+    03's committed run keeps its plots inline at that asset (tests/notebook_runs.py)."""
+    run = executed("03_fdp_router_2d", tmp_path_factory).committed
+    assert run.result["status"] == "ok", run.result["error"]
+    saved = nbformat.read(run.executed, as_version=4)
+    widgets = [o for c in saved.cells if c.cell_type == "code" for o in c.outputs
                if "application/vnd.jupyter.widget-view+json" in o.get("data", {})]
     assert len(widgets) >= 5, "expected the rerun viewers as widgets in the saved notebook"
-    size = (tmp_path / path.name).stat().st_size
+    size = run.executed.stat().st_size
     assert size < 5e6, f"saved notebook 03 is {size / 1e6:.1f} MB"
 
 
-def test_course_exports_self_contained_html_pages(tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
-    assert main(["course", "--budget", "fast", "--only", "00"]) == 0
-    page = tmp_path / "build" / "html" / "00_tools_tour.html"
-    assert str(page.parent) in capsys.readouterr().out
-    text = page.read_text()
+def test_an_exported_page_is_self_contained(tmp_path, tmp_path_factory):
+    """Notebook 00's executed notebook as `course` exports it: its meshcat scene inline, nothing loaded
+    from the network."""
+    run = executed("00_tools_tour", tmp_path_factory).committed
+    assert run.result["status"] == "ok", run.result["error"]
+    text = export_html(run.executed, tmp_path).read_text()
     assert text.count("<iframe srcdoc=") >= 1, "the meshcat scene is not inline"
     outside = re.findall(r'(?:src|href)="(https?://[^"]+)"', text)
     assert not outside, f"the page loads from the network: {outside[:5]}"

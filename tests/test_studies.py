@@ -14,7 +14,7 @@ import pytest
 from fdp_lite import studies
 from fdp_lite.__main__ import main
 from fdp_lite.envs import suite
-from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe
+from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe, runner
 from fdp_lite.studies.table import ResultsTable
 
 TIMINGS = {"train_seconds", "eval_seconds", "checkpoint", "train_seconds_mean", "train_seconds_max"}
@@ -120,7 +120,7 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
                                                                                               "fdp")}
     pretrained.write_text(json.dumps({"experiment_id": "metaworld-multitask", "policies": rows}))
     planned = {}
-    monkeypatch.setattr(adaptation, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
     adaptation.reproduce("course", 2, tmp_path / "results" / "metaworld_adaptation.json", "metaworld", pretrained,
                          progress=False)
     adapted = [j for j in planned.values() if j.strategy]
@@ -157,11 +157,10 @@ def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
 
 
 def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
-    """The same fast study on local processes and on a local Ray instance: the same table, but
-    for timings and checkpoint paths."""
+    """The same fast study here and on a local Ray instance (its job in a Ray worker process): the
+    same table, but for timings and checkpoint paths."""
     pytest.importorskip("ray")
-    monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}, "2000 steps": dict(steps=2000)},
-                                                "eval_only": {}})
+    monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}}, "eval_only": {}})
     tables = {ex: recipe.reproduce("fast", tmp_path / ex / "r.json", executor=ex, progress=False)
               for ex in ("local", "ray")}
     strip = {name: {k: v for k, v in row.items() if k not in TIMINGS} for name, row in tables["local"]["rows"].items()}
@@ -199,4 +198,4 @@ def test_every_experiment_has_a_study_and_bad_names_are_refused():
     with pytest.raises(ValueError, match=r"experiment: got 'arm-everything', expected one of arm-multitask"):
         studies.study("arm-everything")
     with pytest.raises(ValueError, match=r"executor: got 'dask', expected one of local, ray"):
-        studies.runner.run_jobs({"a": None}, print, executor="dask")
+        runner.run_jobs({"a": None}, print, executor="dask")

@@ -211,4 +211,4 @@ METAWORLD = MetaWorldSuite(
     obs_dim=OBS_DIM, action_spaces={"delta": ACTION_DIM}, recipe=RECIPE, recipe_reason=RECIPE_REASON,
     recipe_actions=("delta",), budget=BUDGET, adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION,
     multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
-    camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True)
+    camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True, videos=False)

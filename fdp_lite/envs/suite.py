@@ -41,6 +41,7 @@ class Suite:
     multitask: str                  # what the multitask comparison trains
     camera: tuple = ((1.2, -1.2, 0.9), (0.0, 0.0, 0.0))  # a replay's camera position and the point it looks at
     collect_until: bool = False     # collect: try until `episodes` successes (else exactly `episodes` tries)
+    videos: bool = True             # whether the evaluator can record its episodes as videos (env.render)
 
     # -- tasks ------------------------------------------------------------------------------------
     def task_names(self, split=None):

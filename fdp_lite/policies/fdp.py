@@ -120,7 +120,7 @@ class FactorizedDiffusionPolicy(Policy):
             # softmax weights sum to 1: skip the (1 − Σ w) term, which would only add rounding error
             if self.config.prediction == "sample" and not (weights is None and self.router.mode == "softmax"):
                 rest = (1 - w.sum(-1)).view(-1, *([1] * (x.dim() - 1)))
-                y = y + rest * x / self.schedule._ab(t, x).sqrt()
+                y = y + rest * x / self.schedule.alpha_bar_like(t, x).sqrt()
             return y
         return composed
 

@@ -11,7 +11,7 @@ import numpy as np
 from ..envs import suite as get_suite
 from ..paths import REPO, repo_relative
 from ..pipeline import EVAL_SEED, VAL_SEED
-from .adaptation import pretrained_checkpoint, run_entries, same, summarize
+from .adaptation import pretrained_checkpoint, run_entries, same, summarize_row
 from .jobs import AdaptJob
 from .table import ResultsTable
 
@@ -49,7 +49,7 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
                     if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt), batch=batch, **s)]
             if kept:
                 r["per_seed"] = kept
-                summarize(r)
+                summarize_row(r)
                 continue
             path = table.checkpoint(f"{kind}_{strategy}_{s['steps']}_{s['lr']:g}.pt")
             jobs[name] = AdaptJob(ckpt, strategy, new_tasks, old_tasks, 0, budget,

@@ -15,7 +15,6 @@ from ..envs import suite as get_suite
 from ..paths import REPO, repo_relative
 from ..pipeline import EVAL_SEED
 from .jobs import AdaptJob
-from .runner import run_jobs
 from .table import ResultsTable, pooled, results_checkpoint
 
 KINDS = {"full": ("dp", "sdp", "mode", "fdp"), "router": ("sdp", "mode", "fdp"),
@@ -78,7 +77,7 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
                     jobs[(kind, strategy, demos, seed)] = job(ckpt, strategy, demos, seed, path)
     for r in [*data["rows"].values(), *data["pretrained"].values()]:
         if r["per_seed"]:
-            summarize(r)
+            summarize_row(r)
     if progress:
         print(f"{len(jobs)} jobs to run ({sum(len(r['per_seed']) for r in data['rows'].values())} adaptation "
               f"entries kept from {table.path})", flush=True)
@@ -90,20 +89,17 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
 
 
 def run_entries(table, jobs, entry, jobs_at_once, progress, executor, address):
-    """Run the jobs; after each, put its result into its row (`entry(key)`: the row's dict of
-    per-seed results), re-summarize the row and write the table."""
-    def on_result(key, res):
+    """Run the jobs; put each result into its row (`entry(key)`: the row's dict of per-seed
+    results) and re-summarize that row."""
+    def record(key, res):
         r = entry(key)
         r["per_seed"] = sorted([e for e in r["per_seed"] if e["seed"] != res["seed"]] + [res], key=lambda e: e["seed"])
-        summarize(r)
-        table.write()
+        summarize_row(r)
 
-    table.write()
-    run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
-    return table.write()
+    return table.run(jobs, record, None, jobs_at_once, progress, executor, address)
 
 
-def summarize(r):
+def summarize_row(r):
     """A row's per-task success on the new and the old tasks pooled over its seeds, their means,
     its parameter counts and mean train seconds."""
     for part in ("new", "old"):

@@ -16,7 +16,6 @@ from ..pipeline import EVAL_SEED, POLICY
 from ..policies import PolicyConfig, make_policy, match_params
 from ..settings import split_change
 from .jobs import AloneJob, TrainJob
-from .runner import run_jobs
 from .table import ResultsTable, results_checkpoint, slug
 
 COMPONENTS = (2, 3, 4, 5, 6, 7)
@@ -82,18 +81,15 @@ def run_rows(experiment, rows, budget, out, multitask, jobs_at_once, progress, c
     if progress:
         print(f"{experiment}: {len(jobs)} jobs to run; kept {len(data['rows'])} rows", flush=True)
 
-    def on_result(key, res):
+    def record(key, res):
         if key == "component alone":
             data["component_alone"] = res
         else:
             res.update(res.pop("eval"))
             kind, change = rows[key]
             data["rows"][key] = {"kind": kind, "recipe_change": change or {}, **res}
-        table.write()
 
-    table.write()
-    run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
-    return table.write()
+    return table.run(jobs, record, None, jobs_at_once, progress, executor, address)
 
 
 def lines(data):

@@ -11,7 +11,6 @@ import numpy as np
 from ..envs import suite as get_suite
 from ..pipeline import EVAL_SEED, POLICY
 from .jobs import TrainJob
-from .runner import run_jobs
 from .table import ResultsTable, pooled
 
 POLICIES = ("dp", "fdp", "sdp", "mode")
@@ -49,21 +48,16 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", policies=POLICIES
         print(f"skipping {len(skipped)} (policy, seed) pairs already done: {', '.join(skipped) or 'none'}; "
               f"{len(jobs)} to run", flush=True)
 
-    def on_result(key, res):
+    def record(key, res):
         kind, seed = key
         res.update(res.pop("eval"))
         row = data["policies"][kind]
         row["per_seed"] = sorted([r for r in row["per_seed"] if r["seed"] != seed] + [res], key=lambda r: r["seed"])
-        summarize(data)
-        table.write()
 
-    summarize(data)
-    table.write()
-    run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
-    return table.write()
+    return table.run(jobs, record, summarize_policies, jobs_at_once, progress, executor, address)
 
 
-def summarize(data):
+def summarize_policies(data):
     """Each policy's per-task success pooled over its seeds, its mean, its train seconds; the seeds
     every policy has run; the policies ranked by mean success."""
     for row in data["policies"].values():

@@ -10,7 +10,6 @@ from ..envs import suite as get_suite
 from ..pipeline import EVAL_SEED, POLICY, VAL_SEED
 from ..settings import split_change
 from .jobs import TrainJob
-from .runner import run_jobs
 from .table import ResultsTable, slug
 
 ARM = {
@@ -93,7 +92,7 @@ def reproduce(budget="course", out=None, suite="arm", jobs_at_once=2, progress=T
         print(f"skipping {len(skipped)} rows already done: {', '.join(skipped) or 'none'}; {len(jobs)} to run",
               flush=True)
 
-    def on_result(name, res):
+    def record(name, res):
         recipe = {**study["base"], **study["rows"][name], **scale}
         extra = {k: res.pop(k) for k in list(study["eval_only"]) if k in res}
         res.update(res.pop("eval"))
@@ -102,13 +101,8 @@ def reproduce(budget="course", out=None, suite="arm", jobs_at_once=2, progress=T
             data["rows"][k] = {"change": study["eval_only"][k], "recipe": recipe, "eval_only_of": name,
                                **{f: res[f] for f in ("train_seconds", "checkpoint", "params", "width",
                                                       "final_val_mse")}, **v}
-        rank(data)
-        table.write()
 
-    rank(data)
-    run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
-    rank(data)
-    return table.write()
+    return table.run(jobs, record, rank, jobs_at_once, progress, executor, address)
 
 
 def rank(data):

@@ -54,6 +54,25 @@ class ResultsTable:
         write_json_atomic(self.path, self.data)
         return self.data
 
+    def run(self, jobs, record, summarize=None, jobs_at_once=2, progress=True, executor="local", address=None):
+        """Run `jobs` ({key: job}, `studies.runner`); as each finishes, `record(key, result)` puts
+        its result into `data`, `summarize(data)` updates what is computed from the rows, and the
+        table is written. Returns the final table."""
+        from .runner import run_jobs
+
+        summarize = summarize or (lambda data: None)
+
+        def on_result(key, result):
+            record(key, result)
+            summarize(self.data)
+            self.write()
+
+        summarize(self.data)
+        self.write()
+        run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
+        summarize(self.data)
+        return self.write()
+
     @property
     def folder(self):
         return self.experiment.replace("-", "_")

@@ -13,7 +13,6 @@ from ..pipeline import VAL_SEED
 from ..train import auto_mode, cpu_has_bf16
 from .jobs import TrainJob
 from .recipe import FAST
-from .runner import run_jobs
 from .table import ResultsTable, slug
 
 EPISODES = 20  # validation episodes per task, as the recipe study
@@ -48,16 +47,11 @@ def reproduce(budget="course", out=None, jobs_at_once=2, progress=True, command=
     if progress:
         print(f"{len(data['rows'])} rows already done; {len(jobs)} to run: {', '.join(jobs) or 'none'}", flush=True)
 
-    def on_result(name, res):
+    def record(name, res):
         res.update(res.pop("eval"))
         data["rows"][name] = {"policy": name.split()[0], "mode": name.split()[1], **res}
-        compare(data)
-        table.write()
 
-    compare(data)
-    run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
-    compare(data)
-    return table.write()
+    return table.run(jobs, record, compare, jobs_at_once, progress, executor, address)
 
 
 def compare(data):

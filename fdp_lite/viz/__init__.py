@@ -1,7 +1,7 @@
 """Pictures for the course: rerun plots (`plots`) and meshcat 3D scenes (`scene3d`), with the
-arm-task replays built on them (`replay`: recordings and offline pages; `components`: each FDP
-component's plans and rollouts; `commands`: `python -m fdp_lite render`). Only the CLI and the
-notebooks import this package.
+replays of either suite's episodes built on them (`replay`: recordings and offline pages;
+`components`: each FDP component's plans and rollouts, `python -m fdp_lite render --components`).
+Only the CLI and the notebooks import this package.
 
 The rerun notebook widget fetches its viewer from the web unless RERUN_NOTEBOOK_ASSET is set
 before rerun is imported; `plots` sets it (default "serve-local": the kernel serves the viewer on

@@ -89,7 +89,7 @@ def component_rollouts(policy, task, seed=0, max_steps=None, env=None):
             for i, label in enumerate(component_labels(policy))}
 
 
-def components_html(policy, task, seed=0, out="build/components.html", max_steps=None):
+def components_html(policy, task, seed=0, out="build/components.html", max_steps=None, suite=None):
     """Write the two pages described in the module docstring: <out> (one sampled chunk's hand
     path per label, over the scene at reset(seed)) and <out stem>_rollouts.html (the K + 1
     rollouts, animated one after the other, each with its hand path), label i in PATH_COLORS[i].
@@ -97,13 +97,14 @@ def components_html(policy, task, seed=0, out="build/components.html", max_steps
     Returns a dict: labels, paths (label -> sampled hand path (H + 1, 3)), chunks (label ->
     (H, Da)), rollout_paths (label -> (T + 1, 3)), colors (label -> rgb), success (label -> bool),
     steps (label -> control steps), recordings (label -> Recording), files ([<out>, rollouts page]).
+    `suite`: the task's Suite, when the caller has resolved it.
     """
     labels = component_labels(policy)
     seed = check_seed(seed)
     out = check_out(out)
     rollouts_out = check_out(out.with_name(f"{out.stem}_rollouts.html"))
 
-    env = suite_of_task(task).make_env(task, policy.config.action_space)  # the task checked once, here
+    env = (suite or suite_of_task(task)).make_env(task, policy.config.action_space)  # the task checked once, here
     env.reset(seed=seed)
     chunks = component_chunks(policy, env, seed)
     paths = component_paths(policy, env, chunks)

@@ -110,12 +110,12 @@ def record_rollout(env, act, task="rollout", seed=0, mode=0, max_steps=None, obs
                      mocap_quat=np.stack(mquat) if model.nmocap else None, suite=env.suite)
 
 
-def record_expert(task, seed=0):
+def record_expert(task, seed=0, suite=None):
     """One episode of `task`'s scripted expert (an arm or a MetaWorld task) from reset(seed); returns
     a Recording (qpos per control step, hand path, success, the expert's mode)."""
     from ..envs import suite_of_task
 
-    suite = suite_of_task(task)
+    suite = suite or suite_of_task(task)  # a caller that resolved the task's suite passes it
     seed = check_seed(seed)
     env = suite.make_env(task)
     env.reset(seed=seed)
