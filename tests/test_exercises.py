@@ -11,7 +11,9 @@ import pytest
 from fdp_lite.__main__ import main
 from fdp_lite.exercises import ExerciseError
 from fdp_lite.exercises import data as ex_data
+from fdp_lite.exercises import fdp as ex_fdp
 from fdp_lite.exercises import multitask as ex_multitask
+from fdp_lite.exercises import poe as ex_poe
 from fdp_lite.exercises._check import GRADE_FILE, REGISTRY, is_stub
 from fdp_lite.exercises.solutions import data as solutions_data
 from fdp_lite.exercises.solutions import multitask as solutions_multitask
@@ -202,3 +204,31 @@ def test_predict_most_hurt_names_the_transposed_question():
     most_used = lambda w: [f"component {int(np.argmax(v))}" for v in w.values()]  # each task's favourite
     with pytest.raises(ExerciseError, match="other way round|expected a list of"):
         ex.check_predict_most_hurt.strict_check(most_used)
+
+
+# ------------------------------------------------------------------ stubs: not attempted, the notebook goes on
+@pytest.mark.parametrize("check, stub_source", [
+    (ex_poe.check_ula_step, "def ula_step(x, eps_fn, t, schedule, eta, z):\n    raise NotImplementedError\n"),
+    (ex_fdp.check_masked_compose,
+     "def masked_compose(component_eps, logits, mask):\n    raise NotImplementedError  # YOUR CODE HERE\n"),
+    (ex_fdp.check_fdp_loss,
+     'def fdp_loss(policy, obs, action, noise, t):\n    """doc"""\n    raise NotImplementedError\n'),
+])
+def test_a_stub_is_not_attempted_and_the_reference_goes_on(check, stub_source, tmp_path, monkeypatch, capsys):
+    path = tmp_path / "stub.py"
+    path.write_text(stub_source)
+    namespace = {}
+    exec(compile(stub_source, str(path), "exec"), namespace)   # inspect.getsource needs a file
+    monkeypatch.setenv("FDP_GRADE_FILE", str(tmp_path / "grade.jsonl"))
+    stub = next(v for k, v in namespace.items() if callable(v) and not k.startswith("__"))
+    assert check(stub) is check.solution
+    out = capsys.readouterr().out
+    assert f"[not attempted yet] exercise '{check.name}'" in out
+    assert '"status": "not attempted"' in (tmp_path / "grade.jsonl").read_text()
+
+
+
+def test_the_2d_exercises_are_registered_with_their_notebooks():
+    from fdp_lite.exercises._check import for_notebook
+    assert [e.name for e in for_notebook("02")] == ["product_of_gaussians", "composed_eps", "ula_step"]
+    assert [e.name for e in for_notebook("03")] == ["compose_eps", "affine_weights", "masked_compose", "fdp_loss"]

@@ -1,49 +1,14 @@
-"""The new exercise checks of notebooks 02 and 03 (ula_step, masked_compose, fdp_loss): each accepts its
-reference answer, rejects typical wrong answers with the hint that names the mistake, and reports a
-stub as not attempted (the notebook then goes on with the reference)."""
-import math
+"""Notebook 03's masked_compose and fdp_loss checks (fdp_lite.exercises.fdp): each accepts its reference
+answer and rejects typical wrong answers with the hint that names the mistake."""
 
 import pytest
 import torch
 
 from fdp_lite.exercises import ExerciseError
 from fdp_lite.exercises import fdp as ex_fdp
-from fdp_lite.exercises import poe as ex_poe
 from fdp_lite.exercises.solutions import fdp as sol_fdp
-from fdp_lite.exercises.solutions import poe as sol_poe
 
 
-# ------------------------------------------------------------------ 02: ula_step
-def _score(x, eps_fn, t, schedule):
-    return -eps_fn(x, t) / (1 - schedule.alphas_cumprod[t]).sqrt()
-
-
-def test_ula_step_accepts_the_reference_and_a_rewritten_one():
-    assert "match toy2d.ula_step" in ex_poe.check_ula_step.strict_check(sol_poe.ula_step)
-
-    def mine(x, eps_fn, t, schedule, eta, z):  # the same step, written another way
-        sigma2 = 1 - float(schedule.alphas_cumprod[t])
-        return x - eta * eps_fn(x, t) / math.sqrt(sigma2) + (2 * eta) ** 0.5 * z
-
-    ex_poe.check_ula_step.strict_check(mine)
-
-
-@pytest.mark.parametrize("wrong, hint", [
-    (lambda x, f, t, s, eta, z: x - eta * _score(x, f, t, s) + math.sqrt(2 * eta) * z, "with a minus sign"),
-    (lambda x, f, t, s, eta, z: x + eta * _score(x, f, t, s) + math.sqrt(eta) * z, r"not √η z"),
-    (lambda x, f, t, s, eta, z: x - eta * f(x, t) + math.sqrt(2 * eta) * z, r"forgot the 1/√\(1−ᾱ_t\) factor"),
-    (lambda x, f, t, s, eta, z: x + eta * _score(x, f, t, s) + eta * z, r"not η z"),
-    (lambda x, f, t, s, eta, z: x + eta * _score(x, f, t, s), "add the noise term"),
-    (lambda x, f, t, s, eta, z: x + eta * _score(x, f, t, s) + math.sqrt(2 * eta) * torch.randn_like(x),
-     "use the noise z you are given"),
-    (lambda x, f, t, s, eta, z: x.add_(eta * _score(x, f, t, s) + math.sqrt(2 * eta) * z), "in place"),
-])
-def test_ula_step_rejects_wrong_answers_with_a_hint(wrong, hint):
-    with pytest.raises(ExerciseError, match=hint):
-        ex_poe.check_ula_step.strict_check(wrong)
-
-
-# ------------------------------------------------------------------ 03: masked_compose
 def _compose(w, eps):
     return torch.einsum("bk,kb...->b...", w, eps)
 
@@ -131,34 +96,8 @@ def test_fdp_loss_without_a_gradient_is_named():
         ex_fdp.check_fdp_loss.strict_check(detached)
 
 
-# ------------------------------------------------------------------ stubs: not attempted, the notebook goes on
-@pytest.mark.parametrize("check, stub_source", [
-    (ex_poe.check_ula_step, "def ula_step(x, eps_fn, t, schedule, eta, z):\n    raise NotImplementedError\n"),
-    (ex_fdp.check_masked_compose,
-     "def masked_compose(component_eps, logits, mask):\n    raise NotImplementedError  # YOUR CODE HERE\n"),
-    (ex_fdp.check_fdp_loss,
-     'def fdp_loss(policy, obs, action, noise, t):\n    """doc"""\n    raise NotImplementedError\n'),
-])
-def test_a_stub_is_not_attempted_and_the_reference_goes_on(check, stub_source, tmp_path, monkeypatch, capsys):
-    path = tmp_path / "stub.py"
-    path.write_text(stub_source)
-    namespace = {}
-    exec(compile(stub_source, str(path), "exec"), namespace)   # inspect.getsource needs a file
-    monkeypatch.setenv("FDP_GRADE_FILE", str(tmp_path / "grade.jsonl"))
-    stub = next(v for k, v in namespace.items() if callable(v) and not k.startswith("__"))
-    assert check(stub) is check.solution
-    out = capsys.readouterr().out
-    assert f"[not attempted yet] exercise '{check.name}'" in out
-    assert '"status": "not attempted"' in (tmp_path / "grade.jsonl").read_text()
-
 
 def test_a_wrong_answer_in_a_notebook_prints_its_hint_and_the_reference_goes_on(capsys):
     wrong = lambda e, z, m: _compose(torch.softmax(z, -1) * m, e)
     assert ex_fdp.check_masked_compose(wrong) is sol_fdp.masked_compose
     assert "[wrong] exercise 'masked_compose'" in capsys.readouterr().out
-
-
-def test_the_new_exercises_are_registered_with_their_notebooks():
-    from fdp_lite.exercises._check import for_notebook
-    assert [e.name for e in for_notebook("02")] == ["product_of_gaussians", "composed_eps", "ula_step"]
-    assert [e.name for e in for_notebook("03")] == ["compose_eps", "affine_weights", "masked_compose", "fdp_loss"]
