@@ -150,6 +150,27 @@ class LabServer:
             self.started_pids.setdefault(pid, cmd)
         return self.started_pids
 
+    def kernels(self):
+        """(kernel ids, pid -> command line of the server's own child processes): taken before and
+        after a notebook opens, the difference is its kernel (two notebooks may run at once)."""
+        self.note_children()
+        ids = {k["id"] for k in self.api("GET", "/api/kernels") or []}
+        return ids, {pid: cmd for pid, (ppid, cmd, zombie) in process_table().items()
+                     if ppid == self.proc.pid and not zombie}
+
+    def shutdown_kernel(self, kernel_id, pid, timeout=30):
+        """DELETE one kernel through the REST API; return 'pid command' of the processes of its tree (the
+        kernel, `pid`, and every process below it) still alive 10 s later."""
+        table = process_table()
+        tree = {pid: table[pid][1], **descendants(pid)} if pid in table else {}
+        self.note_children()
+        try:
+            self.api("DELETE", f"/api/kernels/{kernel_id}", timeout=timeout)
+        except urllib.error.HTTPError as exc:
+            if exc.code != 404:
+                raise
+        return alive(tree, wait=10.0)
+
     def shutdown_kernels(self, timeout=30):
         """DELETE every kernel through the REST API; return the ids shut down."""
         self.note_children()
@@ -323,8 +344,11 @@ def changed_share(img, threshold=40):
     """Share of pixels that differ from a blank page: from white (JupyterLab's light theme) and
     from the image's own most common colour (a flat fill), whichever share is smaller."""
     flat = img.reshape(-1, 3)
-    values, counts = np.unique(flat, axis=0, return_counts=True)
-    common = values[counts.argmax()]
+    # the most common colour, each pixel packed into one integer (np.unique over rows took 0.5 s per viewer
+    # shot; ties go to the same colour, the smallest in r, g, b order)
+    values, counts = np.unique((flat[:, 0] << 16) | (flat[:, 1] << 8) | flat[:, 2], return_counts=True)
+    packed = int(values[counts.argmax()])
+    common = np.array([packed >> 16, (packed >> 8) & 255, packed & 255])
     from_white = (np.abs(img - 255).max(-1) > threshold).mean()
     from_common = (np.abs(img - common).max(-1) > threshold).mean()
     return float(min(from_white, from_common))

@@ -2,11 +2,13 @@
 
 One `jupyter lab` (127.0.0.1, random token, temporary runtime/config/settings/workspaces, news
 and update checks off) serves copies of notebooks 00 and 04 from a temporary folder. Each is
-opened, run through the UI (`notebook:run-all-cells`) at FDP_BUDGET=fast, and checked as a
-learner would see it: no error output, the meshcat scene's WebGL canvas drawn with the colours
-of what the notebook puts in it, every rerun viewer at a usable size drawing its own recording
-(the colours of its series, which rerun's welcome or empty screen does not have), no request to
-a host other than this machine, and the kernel and the server shut down at the end.
+opened in a browser context of its own, run through the UI (`notebook:run-all-cells`) at
+FDP_BUDGET=fast, and checked as a learner would see it: no error output, the meshcat scene's WebGL
+canvas drawn with the colours of what the notebook puts in it, every rerun viewer at a usable size
+drawing its own recording (the colours of its series, which rerun's welcome or empty screen does
+not have), no request to a host other than this machine, and its kernel shut down with everything
+it started; the server shuts down at the end. 04's run-all, the long one, goes on while 00 is
+opened, run and measured: its kernel computes while the browser draws 00.
 Screenshots land in build/screenshots/ for a person to look at.
 """
 import json
@@ -24,7 +26,6 @@ from browser_helpers import (
     JS_RUN_ALL,
     JS_STATE,
     LabServer,
-    alive,
     changed_share,
     chromium_binary,
     colour_pixels,
@@ -34,6 +35,7 @@ from browser_helpers import (
     save_png,
     shaded_pixels,
 )
+from notebook_runs import executed
 
 try:
     from playwright.sync_api import Error as PlaywrightError
@@ -51,7 +53,7 @@ pytestmark = [
 
 VIEWPORT = {"width": 1280, "height": 900}  # a laptop screen, JupyterLab's file browser open
 KERNEL_TIMEOUT_S = 60      # page load until the kernel is idle
-RUN_TIMEOUT_S = 150        # run-all until the last cell is done (here ~8 s for 00, ~35 s for 04)
+RUN_TIMEOUT_S = 150        # run-all until the last cell is done (here ~8 s for 00, ~25 s for 04)
 RENDER_TIMEOUT_S = 40      # a viewer's wasm / a scene's WebGL until they have drawn
 MIN_VIEWER_CSS_PX = (400, 250)  # a rerun viewer smaller than this is no use to read a plot in
 # share of a canvas's pixels that must differ from a blank page: a meshcat scene fills its frame
@@ -174,50 +176,115 @@ class Run:
     viewers: list = field(default_factory=list)  # per rerun viewer: what was measured
     console_errors: list = field(default_factory=list)
     kernel_left: list = field(default_factory=list)
-    kernel_ids: list = field(default_factory=list)
+    kernel_ids: list = field(default_factory=list)   # the kernel it started
+    kernel_pids: list = field(default_factory=list)  # that kernel's process
     times: dict = field(default_factory=dict)
 
 
-@pytest.fixture(scope="module", params=list(EXPECT))
-def run(request, lab):
-    """Open one notebook's copy, run it through the UI, measure what it shows, shut its kernel."""
-    name = request.param
+@dataclass
+class Opened:
+    """A notebook's page, its kernel idle and run-all started."""
+    run: Run
+    context: object
+    page: object = None
+    started: float = 0.0  # perf_counter() when run-all was started
+
+
+def open_and_run_all(lab, name):
+    """Open one notebook's copy in a browser context of its own, wait for its kernel, start run-all."""
     r = Run(name)
+    ids, children = lab.server.kernels()
     t = time.perf_counter()
     context = lab.browser.new_context(viewport=VIEWPORT, device_scale_factor=1)
-    context.on("request", lambda req: r.requests.append(req.url))
-    page = context.new_page()
-    page.on("websocket", lambda ws: r.requests.append(ws.url))
-    page.on("worker", lambda w: r.requests.append(w.url))
-    page.on("console", lambda m: r.console_errors.append(m.text[:300]) if m.type == "error" else None)
+    opened = Opened(r, context)
     try:
+        context.on("request", lambda req: r.requests.append(req.url))
+        page = opened.page = context.new_page()
+        page.on("websocket", lambda ws: r.requests.append(ws.url))
+        page.on("worker", lambda w: r.requests.append(w.url))
+        page.on("console", lambda m: r.console_errors.append(m.text[:300]) if m.type == "error" else None)
         page.goto(lab.server.lab_url(f"{name}.ipynb", workspace=f"test-{name}"))
         kernel_idle = f"() => {{ const s = ({JS_STATE})(false); return s && s.ready && s.kernel === 'idle'; }}"
         page.wait_for_function(kernel_idle, timeout=KERNEL_TIMEOUT_S * 1000, polling=250)
         r.times["open + kernel"] = time.perf_counter() - t
-        t = time.perf_counter()
         page.evaluate(JS_RUN_ALL)
-        r.state, r.run_all = wait_for_run(page, RUN_TIMEOUT_S)
-        r.times["run all"] = time.perf_counter() - t
+        opened.started = time.perf_counter()
+    finally:  # the kernel it started: the one new since
+        now_ids, now_children = lab.server.kernels()
+        r.kernel_ids = sorted(now_ids - ids)
+        r.kernel_pids = sorted(set(now_children) - set(children))
+        if not opened.started:  # the page did not get as far as run-all: closed here
+            close(lab, opened)
+    return opened
+
+
+def finish(lab, opened):
+    """Wait for run-all to finish, measure what the page shows, close it and shut its kernel down."""
+    r, page = opened.run, opened.page
+    try:
+        r.state, r.run_all = wait_for_run(page, RUN_TIMEOUT_S - (time.perf_counter() - opened.started))
+        r.times["run all (done, or 00 measured meanwhile)" if r.name == LONGEST else "run all"] = (
+            time.perf_counter() - opened.started)
         t = time.perf_counter()
-        r.scenes = measure_scenes(page, lab.shots, name, EXPECT[name])
+        r.scenes = measure_scenes(page, lab.shots, r.name, EXPECT[r.name])
         r.times["meshcat"] = time.perf_counter() - t
         t = time.perf_counter()
-        r.viewers = measure_viewers(page, lab.shots, name, EXPECT[name])
+        r.viewers = measure_viewers(page, lab.shots, r.name, EXPECT[r.name])
         r.times["rerun"] = time.perf_counter() - t
         t = time.perf_counter()
-        whole_page_screenshot(page, lab.shots / f"{name}.png")
+        whole_page_screenshot(page, lab.shots / f"{r.name}.png")
         r.times["screenshot"] = time.perf_counter() - t
     finally:
-        t = time.perf_counter()
-        context.close()
-        lab.server.note_children()
-        kernels = dict(lab.server.started_pids)
-        r.kernel_ids = lab.server.shutdown_kernels()
-        r.kernel_left = alive(kernels, wait=10.0)
-        r.times["kernel shutdown"] = time.perf_counter() - t
-        print(f"\n{name}: " + ", ".join(f"{k} {v:.1f} s" for k, v in r.times.items()))
-    yield r
+        close(lab, opened)
+    return r
+
+
+def close(lab, opened):
+    r, t = opened.run, time.perf_counter()
+    opened.context.close()
+    if len(r.kernel_ids) == 1 and len(r.kernel_pids) == 1:
+        r.kernel_left = lab.server.shutdown_kernel(r.kernel_ids[0], r.kernel_pids[0])
+    else:  # not the one kernel expected: the kernel test names what was found
+        r.kernel_left = [f"kernels started: ids {r.kernel_ids}, processes {r.kernel_pids}"]
+    r.times["kernel shutdown"] = time.perf_counter() - t
+    print(f"\n{r.name}: " + ", ".join(f"{k} {v:.1f} s" for k, v in r.times.items()))
+
+
+# the notebook whose run-all (~25 s here, its kernel busy) goes on while the other is opened, run and
+# measured (the browser busy): started first, finished last
+LONGEST = "04_arm_tasks_and_demos"
+
+
+@pytest.fixture(scope="module")
+def runs(lab):
+    """Every notebook of EXPECT opened, run through the UI and measured, its kernel shut down at the end;
+    name -> Run, or the exception its run raised (its tests raise it)."""
+    done, background = {}, None
+    try:
+        background = open_and_run_all(lab, LONGEST)
+    except Exception as e:  # reported by that notebook's tests
+        done[LONGEST] = e
+    for name in EXPECT:
+        if name != LONGEST:
+            try:
+                done[name] = finish(lab, open_and_run_all(lab, name))
+            except Exception as e:
+                done[name] = e
+    if background is not None:
+        try:
+            done[LONGEST] = finish(lab, background)
+        except Exception as e:
+            done[LONGEST] = e
+    return done
+
+
+@pytest.fixture(scope="module", params=list(EXPECT))
+def run(request, runs):
+    """One notebook's run (see `runs`)."""
+    r = runs[request.param]
+    if isinstance(r, Exception):
+        raise r
+    return r
 
 
 def wait_for_run(page, timeout):
@@ -483,15 +550,15 @@ def test_server_shuts_down_cleanly(lab):
     assert not leftovers, f"processes left after the server shut down: {leftovers}"
 
 
-def test_an_exported_page_shows_its_meshcat_scene_offline(lab, tmp_path):
+def test_an_exported_page_shows_its_meshcat_scene_offline(lab, tmp_path, tmp_path_factory):
     """`python -m fdp_lite course` exports each executed notebook to build/html/: notebook 00's page,
-    opened from disk, draws its meshcat scene (WebGL, the ball's red) and asks nothing of the network."""
-    from fdp_lite.course import export_html, run_notebook
+    opened from disk, draws its meshcat scene (WebGL, the ball's red) and asks nothing of the network.
+    The page is exported from notebook 00's committed run of the session (tests/notebook_runs.py)."""
+    from fdp_lite.course import export_html
 
-    record = run_notebook(REPO / "notebooks" / "00_tools_tour.ipynb", "fast", out_dir=tmp_path,
-                          env={"FDP_BUILD_DIR": str(tmp_path / "build")})
-    assert record["status"] == "ok", record["error"]
-    page_path = export_html(tmp_path / "00_tools_tour.ipynb", tmp_path)
+    run = executed("00_tools_tour", tmp_path_factory).committed
+    assert run.result["status"] == "ok", run.result["error"]
+    page_path = export_html(run.executed, tmp_path)
     context = lab.browser.new_context(viewport=VIEWPORT, device_scale_factor=1)
     requests = []
     context.on("request", lambda req: requests.append(req.url))

@@ -3,6 +3,7 @@
 hint, and `grade` reports a learner's notebook with the right exit code."""
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import nbformat
 import numpy as np
@@ -145,12 +146,14 @@ def test_grade_reports_wrong_with_its_hint_and_a_deleted_check_as_not_run(tmp_pa
         "import numpy as np\nfrom fdp_lite.exercises import tools as ex",
         "def contact_time(h0, radius, g):\n    return np.sqrt(2 * h0 / g)",
         "contact_time = ex.check_contact_time(contact_time)\nprint(contact_time(1.0, 0.1, 9.81))"], 1)
-    assert main(["grade", str(wrong), "--json"]) == 1
+    deleted = _notebook(tmp_path / "00_deleted.ipynb", ["x = 1"])
+    with ThreadPoolExecutor(1) as pool:  # the two kernels side by side (grade itself prints nothing)
+        not_run = pool.submit(grade, deleted)
+        assert main(["grade", str(wrong), "--json"]) == 1
+        assert not_run.result()["exercises"][0]["status"] == "not run"
     result = json.loads(capsys.readouterr().out)
     (row,) = result["exercises"]
     assert row["status"] == "wrong" and "lowest point" in row["message"] and result["status"] == "ok"
-    deleted = _notebook(tmp_path / "00_deleted.ipynb", ["x = 1"])
-    assert grade(deleted)["exercises"][0]["status"] == "not run"
 
 
 def test_grade_rejects_a_file_that_is_not_a_course_notebook(tmp_path):

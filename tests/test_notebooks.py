@@ -15,7 +15,8 @@ from fdp_lite.course import export_html, notebooks
 from fdp_lite.exercises._check import for_notebook
 from fdp_lite.grade import exercise_cells, notebook_number
 
-NOTEBOOK_LIMIT_S = 90
+# the fast budget's promise: seconds per notebook (here 3-24 s each, two kernels side by side on 2 cores)
+NOTEBOOK_LIMIT_S = 60
 
 
 @pytest.mark.parametrize("path", notebooks(), ids=lambda p: p.stem)

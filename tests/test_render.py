@@ -7,6 +7,7 @@ import re
 import subprocess
 import sys
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -242,8 +243,9 @@ def test_exported_page_renders_in_headless_chromium(rendered, tmp_path):
     empty.parent.mkdir(parents=True, exist_ok=True)
     empty.write_text(vis.static_html(), encoding="utf-8")
 
-    scene = screenshot(browser, out, tmp_path / "scene.png")
-    blank = screenshot(browser, empty, tmp_path / "empty.png")
+    with ThreadPoolExecutor(2) as pool:  # two Chromium processes side by side, one per core
+        scene, blank = pool.map(lambda page, png: screenshot(browser, page, png),
+                                [out, empty], [tmp_path / "scene.png", tmp_path / "empty.png"])
     changed = float((np.abs(scene - blank).max(-1) > 40).mean())
     c_scene, c_blank = colour_pixels(scene), colour_pixels(blank)
     print(f"screenshot: {changed:.1%} of pixels differ from the empty scene; colours {c_scene} vs empty {c_blank}")

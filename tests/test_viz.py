@@ -1,4 +1,5 @@
-"""fdp_lite.viz (rerun plots, meshcat scenes) and the notebook-00 exercise checks."""
+"""fdp_lite.viz: rerun plots (a training run streaming its loss into one too) and meshcat scenes.
+Notebook 00's exercise checks are in tests/test_exercises_tools.py."""
 import re
 import shutil
 import subprocess
@@ -8,9 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fdp_lite.exercises import tools as ex
-from fdp_lite.exercises._check import ExerciseError
-from fdp_lite.exercises.solutions import tools as solutions_tools
 from fdp_lite.viz import plots
 
 
@@ -81,6 +79,24 @@ def test_scalars_rejects_mismatched_steps():
 def test_log_scalar_into_a_bare_stream():
     rec = plots.new_figure("bare")
     assert plots.log_scalar(rec, "loss", 0.5, step=3) is rec
+
+
+def test_fit_streams_its_loss_into_a_figure():
+    import torch
+
+    from fdp_lite.policies import PolicyConfig, make_policy
+    from fdp_lite.train import fit
+
+    policy = make_policy("dp", PolicyConfig(obs_dim=2, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1,
+                                            width=16, depth=1, step_dim=8))
+    fig = plots.Figure("fit loss")
+
+    def batch_fn(g):
+        return {"obs": torch.randn(8, 1, 2, generator=g), "action": torch.rand(8, 1, 2, generator=g) * 2 - 1}
+
+    fit(policy, batch_fn, 25, figure=fig, progress=False, log_every=10)
+    assert len(fig._ops) == 4  # steps 0, 10, 20 and the last (24)
+    assert fig.save().stat().st_size > 0
 
 
 # ------------------------------------------------------------------ meshcat
@@ -198,48 +214,3 @@ def test_mujoco_pose_frames_pose_mocap_bodies_and_set_camera_checks_its_position
     scene3d.set_camera(vis, (0.75, -0.85, 0.6))
     with pytest.raises(ValueError, match="position: got 2 numbers, expected 3"):
         scene3d.set_camera(vis, (1.0, 2.0))
-
-
-# ------------------------------------------------------------------ exercise checks
-
-
-def test_contact_time_check_accepts_the_reference():
-    assert ex.check_contact_time.strict_check(solutions_tools.contact_time)
-
-
-def test_contact_time_check_rejects_a_wrong_answer_with_a_hint():
-    with pytest.raises(ExerciseError, match="lowest point"):
-        ex.check_contact_time.strict_check(lambda h0, r, g: np.sqrt(2 * h0 / g))  # forgot the radius
-    with pytest.raises(ExerciseError, match="raised ZeroDivisionError"):
-        ex.check_contact_time.strict_check(lambda h0, r, g: 1 / 0)
-    with pytest.raises(ExerciseError, match="expected a number"):
-        ex.check_contact_time.strict_check(lambda h0, r, g: "soon")
-
-
-def test_check_against_mujoco():
-    assert ex.check_against_mujoco(0.4401, 0.4400, 0.002) is True
-    with pytest.raises(ExerciseError, match="within 2 timesteps"):
-        ex.check_against_mujoco(0.44, 0.50, 0.002)
-
-
-def test_check_install_reports_rows():
-    rows = ex.check_install()
-    assert {r["package"] for r in rows} >= {"torch", "mujoco", "meshcat", "rerun-sdk"}
-
-
-def test_fit_streams_its_loss_into_a_figure():
-    import torch
-
-    from fdp_lite.policies import PolicyConfig, make_policy
-    from fdp_lite.train import fit
-
-    policy = make_policy("dp", PolicyConfig(obs_dim=2, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1,
-                                            width=16, depth=1, step_dim=8))
-    fig = plots.Figure("fit loss")
-
-    def batch_fn(g):
-        return {"obs": torch.randn(8, 1, 2, generator=g), "action": torch.rand(8, 1, 2, generator=g) * 2 - 1}
-
-    fit(policy, batch_fn, 25, figure=fig, progress=False, log_every=10)
-    assert len(fig._ops) == 4  # steps 0, 10, 20 and the last (24)
-    assert fig.save().stat().st_size > 0
