@@ -70,7 +70,9 @@ class MetaWorldEnv:
 
     def __init__(self, name):
         self.name = METAWORLD.check_task(name)
-        self._env = _mt1(name, 0).train_classes[f"{name}-v3"]()  # the task's environment class (~0.15 s)
+        import metaworld
+
+        self._env = metaworld.ALL_V3_ENVIRONMENTS[f"{name}-v3"]()  # the task's environment class (~0.15 s)
         self.t, self.success, self.obs, self.variation = 0, False, None, None
 
     def reset(self, seed):
