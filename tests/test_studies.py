@@ -81,11 +81,11 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
     models stay out of the table's folder when the table is in a results/ folder."""
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
     monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}},
-                                                "eval_only": {"DDPM-100 sampler": dict(sampler="ddpm")}})
+                                                "eval_only": {"DDIM-2 sampler": dict(num_inference_steps=2)}})
     out = tmp_path / "results" / "recipe.json"
     first = recipe.reproduce("fast", out, jobs_at_once=1, progress=False)
-    assert set(first["rows"]) == {"base", "DDPM-100 sampler"} and first["ranking"][0] in first["rows"]
-    assert first["rows"]["DDPM-100 sampler"]["eval_only_of"] == "base" and "50000" in first["validation"]
+    assert set(first["rows"]) == {"base", "DDIM-2 sampler"} and first["ranking"][0] in first["rows"]
+    assert first["rows"]["DDIM-2 sampler"]["eval_only_of"] == "base" and "50000" in first["validation"]
     assert (tmp_path / "build" / "checkpoints" / "arm_recipe" / "base.pt").exists()
     again = recipe.reproduce("fast", out, jobs_at_once=1)
     assert "skipping 1 rows already done: base; 0 to run" in capsys.readouterr().out
@@ -101,7 +101,7 @@ def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, cap
     assert new["trainable_params"] < new["params"] and full["trainable_params"] == full["params"]
     for r in (full, new, table["pretrained"]["dp"]):
         assert set(r["new_tasks"]) == {"cube-blue", "place-high"} and len(r["old_tasks"]) == 4
-        assert all(v["episodes"] == 3 and 0 <= v["ci95_pooled"][0] <= v["success_rate"] <= v["ci95_pooled"][1]
+        assert all(v["episodes"] == 2 and 0 <= v["ci95_pooled"][0] <= v["success_rate"] <= v["ci95_pooled"][1]
                    for v in [*r["new_tasks"].values(), *r["old_tasks"].values()])
     assert json.loads(out.read_text())["rows"] == table["rows"]
     capsys.readouterr()
@@ -152,7 +152,7 @@ def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
     assert m2["width"] % 2 == 0 and m2["recipe_change"]["width"] == m2["width"]
     alone = table["component_alone"]
     assert set(alone["rows"]) == {"component 0", "component 1", "component 2", "component 3", "composed"}
-    assert alone["episodes"] == 3 and all(alone["rows"][k][t]["episodes"] == 3 for k in alone["rows"]
+    assert alone["episodes"] == 2 and all(alone["rows"][k][t]["episodes"] == 2 for k in alone["rows"]
                                           for t in table["tasks"])
 
 

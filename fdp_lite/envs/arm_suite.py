@@ -31,7 +31,7 @@ RECIPE_REASON = ("validation-seed success 97.5% (DP, reproduce arm-recipe row 'r
 # Training and evaluation sizes: demonstrations per task, gradient steps, batch, evaluation episodes
 # per task, validation-MSE measurements per run (why the course row: the recipe above).
 BUDGET = {
-    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=3, val_points=2),
+    "fast": dict(demos=3, steps=20, batch=32, eval_episodes=2, val_points=2),
     "course": dict(demos=200, steps=12000, batch=128, eval_episodes=40, val_points=16),
     "full": dict(demos=500, steps=50000, batch=256, eval_episodes=100, val_points=25),
     # notebook 06's live FDP at the course budget: a few minutes on a laptop, not the command's
@@ -52,7 +52,7 @@ ADAPT_BUDGET = {
 
 # The adaptation study (`reproduce arm-adaptation`): demonstrations per new task, evaluation
 # episodes per new task and per old task (the old tasks' forgetting, beyond the paper)
-ADAPTATION = {"fast": dict(demos=(3,), episodes=3, old_episodes=3),
+ADAPTATION = {"fast": dict(demos=(3,), episodes=2, old_episodes=2),
               "course": dict(demos=(10, 50), episodes=40, old_episodes=40),
               "full": dict(demos=(10, 50), episodes=100, old_episodes=100)}
 
