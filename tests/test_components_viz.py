@@ -281,3 +281,19 @@ def test_render_argument_errors_exit_2(checkpoints, tmp_path, capsys):
 
     with pytest.raises(ValueError, match=r"task: got 'nope'"):
         cli.render_command(Args)
+
+
+def test_each_components_hand_path_in_a_metaworld_replay(trained, tmp_path):
+    from fdp_lite.checkpoint import load_checkpoint
+    from fdp_lite.viz.components import component_labels, components_html
+
+    policy = load_checkpoint(trained["metaworld_fdp"], kind="fdp")
+    info = components_html(policy, "door-open", seed=0, out=tmp_path / "c.html", max_steps=16)
+    assert info["labels"] == component_labels(policy) and len(info["labels"]) == 5
+    for label, path in info["paths"].items():  # the hand, then one 1-cm step per unit of each action's move
+        chunk = info["chunks"][label]
+        assert path.shape == (policy.config.horizon + 1, 3)
+        assert np.allclose(np.diff(path, axis=0), np.clip(chunk[:, :3], -1, 1) * 0.01, atol=1e-6)
+    assert len({tuple(np.round(p[-1], 4)) for p in info["paths"].values()}) > 1  # the components plan apart
+    assert all(r.suite == "metaworld" and r.steps == 16 for r in info["recordings"].values())
+    assert all(f.stat().st_size > 100_000 for f in info["files"])

@@ -91,3 +91,15 @@ def test_videos_of_metaworld_episodes_are_refused_clearly(tmp_path):
 
     with pytest.raises(ValueError, match=r"video_dir: got .* for the MetaWorld task 'hammer', expected None"):
         evaluate("expert", "hammer", 1, video_dir=tmp_path, progress=False)
+
+
+def test_render_and_collect_take_metaworld_tasks(tmp_path, capsys):
+    import json
+
+    from fdp_lite.__main__ import main
+
+    assert main(["render", "--task", "window-close", "--seed", "3", "--out", str(tmp_path / "w.html")]) == 0
+    assert "success True" in capsys.readouterr().out and (tmp_path / "w.html").exists()
+    assert main(["collect", "--task", "window-close", "--episodes", "1", "--out", str(tmp_path / "w.npz"),
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["successes"] == 1

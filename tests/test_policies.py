@@ -120,6 +120,18 @@ def test_match_params_within_15_percent():
         assert abs(n - fdp.num_params()) / fdp.num_params() < 0.15, kind
 
 
+def test_match_params_on_even_widths_matches_fdp_with_another_k():
+    """How `reproduce arm-components` sizes its matched rows: FDP with K components at the even width
+    whose parameter count is nearest the course FDP's (K = 4, width 128)."""
+    sizes = dict(obs_dim=55, action_dim=7)
+    base = PolicyConfig(**sizes, net="mlp", width=128, depth=3, num_components=4)
+    target = make_policy("fdp", base).num_params()
+    for k in (2, 7):
+        w = match_params("fdp", base.replace(num_components=k), target, multiple=2).width
+        n = make_policy("fdp", base.replace(num_components=k, width=w)).num_params()
+        assert w % 2 == 0 and abs(n - target) < 0.01 * target and (w > 128) == (k < 4)
+
+
 def test_training_beats_untrained_on_a_bimodal_task():
     """FDP trained briefly puts its samples on the two modes y = ±0.5; untrained it does not."""
     cfg = PolicyConfig(obs_dim=1, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1, width=64, depth=2,
