@@ -58,7 +58,7 @@ def test_unknown_task_lists_known_ones():
     with pytest.raises(ValueError, match="cube-red") as e:
         make_env("cube-green")
     assert "cube-green" in str(e.value) and all(n in str(e.value) for n in TASKS)
-    with pytest.raises(ValueError, match="expected one of"):
+    with pytest.raises(ValueError, match="expected an arm task"):
         make_expert("nope")
     with pytest.raises(ValueError, match="split"):
         task_names("train")

@@ -61,5 +61,5 @@ def task_names(split=None):
 def check_task(name):
     """Return `name` if it is a known task, else raise ValueError listing the known ones."""
     if name not in TASKS:
-        raise ValueError(f"task: got {name!r}, expected one of: {', '.join(TASKS)}")
+        raise ValueError(f"task: got {name!r}, expected an arm task: {', '.join(TASKS)}")  # as the arm Suite says
     return name
