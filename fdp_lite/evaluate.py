@@ -42,7 +42,6 @@ import torch
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
-from .envs import suite as named_suite
 from .envs import suite_of_task
 from .stats import wilson_interval  # noqa: F401  (evaluate's intervals; imported from here by the exercises)
 from .vecenv import LocalVecEnv, check_workers, vector_env
@@ -70,7 +69,7 @@ class PolicyAgent:
         """A ValueError unless the policy fits `env` (an environment, or a VecEnv: obs_dim and action_dim)."""
         c = self.policy.config
         if c.obs_dim != env.obs_dim or c.action_dim != env.action_dim:
-            suite = self.suite or suite_of_task(task)
+            suite = suite_of_task(task, self.suite)
             raise ValueError(f"checkpoint: got a policy with obs_dim {c.obs_dim}, action_dim {c.action_dim}, "
                              f"expected obs_dim {env.obs_dim}, action_dim {env.action_dim} for task {task!r} "
                              f"(of the {suite.name} suite; a policy trained on another suite cannot run it)")
@@ -115,7 +114,7 @@ class ExpertAgent:
     (seeded like the episode), one action per plan."""
 
     def __init__(self, task, suite=None):
-        self.suite = suite_of_task(task) if suite is None else named_suite(suite)
+        self.suite = suite_of_task(task, suite)
         self.task = self.suite.check_task(task)
         self.experts = {}
 
@@ -206,7 +205,7 @@ def env_pool(task, n, action_space=None, suite=None):
     """n environments of `task` (`suite.make_env`; None: the task's suite) reading actions in
     `action_space`, built once per process and reused (every episode starts with reset(seed), which
     sets the whole state; building one takes ~60 ms)."""
-    suite = suite_of_task(task) if suite is None else named_suite(suite)
+    suite = suite_of_task(task, suite)
     action_space = suite.check_action_space(action_space)
     pool = _POOL.setdefault((suite.check_task(task), action_space), [])
     while len(pool) < n:
@@ -236,7 +235,7 @@ def _workers(workers, episodes):
 
 def _check_args(task, episodes, seed, suite, video_dir, video_episodes):
     """(the Suite, task, episodes, seed), checked: the suite resolved here, once, for all below."""
-    suite = suite_of_task(task) if suite is None else named_suite(suite)
+    suite = suite_of_task(task, suite)
     suite.check_task(task)
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")

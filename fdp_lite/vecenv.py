@@ -78,11 +78,6 @@ def check_workers(workers, n):
     return max(1, min(int(workers), int(n)))
 
 
-def _suite_of(task, suite=None):
-    """The Suite `suite` (a Suite or a suite name), or for None the suite of `task`."""
-    return suite_of_task(task) if suite is None else named_suite(suite)
-
-
 def shares(n, workers):
     """The environment ids [0, n) of each worker, dealt in turn (worker w: w, w + workers, ...), so
     that the first k ids, all an evaluation of k episodes uses, are spread evenly too."""
@@ -166,7 +161,7 @@ class VecEnv:
     envs = types.MappingProxyType({})  # the environments live in the workers: none here
 
     def __init__(self, task, n, action_space=None, workers=None, suite=None):
-        self.suite = _suite_of(task, suite)
+        self.suite = suite_of_task(task, suite)
         self.task = self.suite.check_task(task)
         action_space = self.suite.check_action_space(action_space)
         if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
@@ -384,7 +379,7 @@ def vector_env(task, n, action_space=None, workers=None, suite=None):
     """A VecEnv of at least n environments of `task` in `workers` processes, built once per process
     and reused (every episode starts with reset(seed), which sets the whole state): an evaluation of
     k episodes uses its first k. At most MAX_POOLS are kept. `suite`: as for VecEnv."""
-    suite = _suite_of(task, suite)
+    suite = suite_of_task(task, suite)
     key = (suite.check_task(task), suite.check_action_space(action_space), check_workers(workers, n))
     vec = _POOLS.pop(key, None)
     if vec is not None and (vec._pid != os.getpid() or vec.closed or vec.n < n):

@@ -167,8 +167,10 @@ def test_a_local_vec_env_may_share_one_environment_between_ids_played_in_turn():
 def test_the_suite_is_resolved_once_and_passed_down(monkeypatch, no_hang):
     arm = suite("arm")
 
-    def no(task):
-        raise AssertionError(f"the suite of {task!r} derived again below evaluate")
+    def no(task, given=None):  # the caller's suite passes through; a lookup of the task fails
+        if given is None:
+            raise AssertionError(f"the suite of {task!r} derived again below evaluate")
+        return suite(given)
 
     monkeypatch.setattr(ev, "suite_of_task", no)
     monkeypatch.setattr(vecenv, "suite_of_task", no)

@@ -135,8 +135,11 @@ def suites():
     return [suite(n) for n in REGISTRY]
 
 
-def suite_of_task(task):
-    """The Suite a task name belongs to, else a ValueError listing every suite's tasks."""
+def suite_of_task(task, given=None):
+    """The Suite a task name belongs to, else a ValueError listing every suite's tasks. `given`: the
+    Suite (or its name) a caller has already resolved, returned as it is (the task is not looked up again)."""
+    if given is not None:
+        return suite(given)
     for s in suites():
         if task in s.tasks:
             return s

@@ -104,7 +104,7 @@ def components_html(policy, task, seed=0, out="build/components.html", max_steps
     out = check_out(out)
     rollouts_out = check_out(out.with_name(f"{out.stem}_rollouts.html"))
 
-    env = (suite or suite_of_task(task)).make_env(task, policy.config.action_space)  # the task checked once, here
+    env = suite_of_task(task, suite).make_env(task, policy.config.action_space)  # the task checked once, here
     env.reset(seed=seed)
     chunks = component_chunks(policy, env, seed)
     paths = component_paths(policy, env, chunks)

@@ -115,7 +115,7 @@ def record_expert(task, seed=0, suite=None):
     a Recording (qpos per control step, hand path, success, the expert's mode)."""
     from ..envs import suite_of_task
 
-    suite = suite or suite_of_task(task)  # a caller that resolved the task's suite passes it
+    suite = suite_of_task(task, suite)  # a caller that resolved the task's suite passes it
     seed = check_seed(seed)
     env = suite.make_env(task)
     env.reset(seed=seed)
