@@ -1,5 +1,6 @@
 """One results table per study run: `ResultsTable` resumes it, writes it atomically after every job,
 keeps its wall time across resumed runs, and says where its checkpoints go."""
+import functools
 import json
 import os
 import platform
@@ -30,10 +31,18 @@ class ResultsTable:
         """`out`: the table's path (None: build/results/<experiment, dashes as underscores>.json)."""
         self.experiment, self.budget = experiment, check_budget(budget)
         self.path = Path(out) if out else build_dir("results") / f"{self.folder}.json"
-        self.old = self._load()
         self.data = {}
-        self._seconds_before = self.old.get("wall_seconds", 0.0)
         self._start = time.perf_counter()
+
+    @functools.cached_property
+    def old(self):
+        """Read when first asked for (a table only asked where its checkpoints go is not read), and
+        at the latest by the first `write`, so it is always the table as it was before this run."""
+        return self._load()
+
+    @property
+    def _seconds_before(self):
+        return self.old.get("wall_seconds", 0.0)
 
     def _load(self):
         try:
