@@ -22,7 +22,7 @@ import torch
 from .adapt import STRATEGIES, most_used, trainable_parameters, upcycle
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import SequenceDataset, collect, concat, load_demos
-from .envs import resolve, suite_of_task, suites
+from .envs import resolve, suites
 from .evaluate import evaluate
 from .normalizer import fit_normalizer
 from .paths import build_dir, repo_relative, write_json_atomic
@@ -218,14 +218,13 @@ def pretrained_suite(policy, path):
     """(the Suite, the pretraining tasks) of a multitask checkpoint, or a ValueError saying why it
     is not one."""
     trained_on = list(policy.extra.get("tasks") or [])
-    known = [t for t in trained_on if any(t in s.tasks for s in suites())]
-    found = {suite_of_task(t).name for t in known}
-    if len(trained_on) < 2 or len(known) < len(trained_on) or len(found) != 1 \
-            or any(suite_of_task(t).split_of(t) != "pretrain" for t in known):
+    of = {t: s for t in trained_on for s in suites() if t in s.tasks}  # each known task's suite
+    if len(trained_on) < 2 or len(of) < len(trained_on) or len(set(of.values())) != 1 \
+            or any(s.split_of(t) != "pretrain" for t, s in of.items()):
         raise ValueError(f"checkpoint {path}: got a policy trained on {trained_on or 'unknown tasks'}, expected a "
                          f"pretrained multitask policy (trained on two or more pretraining tasks of one suite: "
                          + "; ".join(f"{s.title} {', '.join(s.task_names('pretrain'))}" for s in suites()) + ")")
-    suite = suite_of_task(known[0])
+    suite = of[trained_on[0]]
     c = policy.config
     want = (suite.obs_dim, suite.action_spaces.get(c.action_space))
     if (c.obs_dim, c.action_dim) != want:
