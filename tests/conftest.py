@@ -23,3 +23,30 @@ def trained(tmp_path_factory):
             "metaworld_fdp": ("door-open,drawer-open", "fdp")}
     return {name: Path(train_policy(tasks, kind, "fast", seed=0, out=root / f"{name}.pt", progress=False)["checkpoint"])
             for name, (tasks, kind) in jobs.items()}
+
+
+# ------------------------------------------------------------------ notebook runs in the background
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "notebook_run(stem): the test reads that notebook's graded runs "
+                                       "(the notebook_runs fixture)")
+
+
+def pytest_collection_modifyitems(items):
+    """The tests that read notebook runs go last (browser tests before them): the runs, started with the
+    session, go on meanwhile on the core the other tests leave free."""
+    def rank(item):
+        return 1 if item.path.name == "test_browser.py" else 2 if item.get_closest_marker("notebook_run") else 0
+    items.sort(key=rank)  # stable: the order within each group is kept
+
+
+@pytest.fixture(scope="session", autouse=True)
+def notebook_runs(request, tmp_path_factory):
+    """The graded runs of every notebook a collected test reads (tests/notebook_runs.py), started now."""
+    from notebook_runs import NotebookRuns
+
+    stems = list(dict.fromkeys(m.args[0] for item in request.session.items
+                               for m in item.iter_markers("notebook_run")))
+    runs = NotebookRuns(stems, tmp_path_factory.mktemp("notebooks"))
+    yield runs
+    runs.close()

@@ -3,28 +3,29 @@
 
 - `committed`: the notebook as committed (every exercise a stub), graded through the command a learner
   runs, `python -m fdp_lite grade NB` (its table; exit code 1), the executed notebook kept;
-- `answered`: a copy with the course's reference answers pasted into its exercise cells, graded with
-  `--json` (exit code 0 when every exercise passed).
+- `answered`: a copy with the course's reference answers pasted into its exercise cells, up to the
+  check of its last exercise (the rest runs in the committed variant), graded with `--json` (exit
+  code 0 when every exercise passed).
 
-The two variants of a notebook run side by side, one kernel per core, on first use; what each printed
-is kept apart (a thread's prints go to its own buffer). Notebook 03's committed run keeps its rerun
-viewers inline, at the viewer asset JupyterLab gets by default (serve-local): the saved-notebook size
-test reads that run.
+Each run is the command (with the grade options a test needs) in one of two worker processes, so runs
+go on in the background while other tests run: the session's
+`notebook_runs` fixture (tests/conftest.py) starts them at the beginning, in the order the tests will
+ask for them, one at a time while the tests use the other core, two at a time while a test waits for
+one. Notebook 03's committed run keeps its rerun viewers inline, at the viewer asset JupyterLab gets by
+default (serve-local): the saved-notebook size test reads that run.
 """
+import contextlib
 import io
-import sys
+import multiprocessing
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import nbformat
-import pytest
 
-import fdp_lite.grade
-from fdp_lite.__main__ import main
-from fdp_lite.course import notebooks
-
+VARIANTS = ("committed", "answered")
 # grade options of a notebook's committed run, beyond the command's (notebook, budget)
 COMMITTED_OPTIONS = {"03": {"inline_plots": True, "env": {"RERUN_NOTEBOOK_ASSET": "serve-local"}}}
 
@@ -50,64 +51,105 @@ class Runs:
     answered: Graded
 
 
-_RUNS = {}  # notebook stem -> Runs, or the exception its runs raised
+class NotebookRuns:
+    """The notebooks' graded runs, made in the background from the start (see the module docstring), in
+    two worker processes (spawned: each imports the course's modules once, for all its runs)."""
 
+    def __init__(self, stems, root):
+        self.root, self.order = Path(root), [(s, v) for s in stems for v in VARIANTS]
+        self.done, self.started = {}, set()
+        self.running = self.waiting = 0
+        self.cond = threading.Condition()
+        self.closed = False
+        self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"))
+        threading.Thread(target=self._schedule, daemon=True).start()
 
-def executed(stem, tmp_path_factory):
-    """Notebook `stem`'s two graded runs (made on the first call of the session)."""
-    if stem not in _RUNS:
+    def get(self, stem):
+        """Notebook `stem`'s two runs; waits for them (its runs go first, two at a time meanwhile)."""
+        keys = [(stem, v) for v in VARIANTS]
+        with self.cond:
+            self.order += [k for k in keys if k not in self.started and k not in self.order]  # unplanned
+            self.order.sort(key=lambda k: k[0] != stem)  # stable: this notebook's runs first
+            self.waiting += 1
+            self.cond.notify_all()
+            while not all(k in self.done for k in keys):
+                self.cond.wait()
+            self.waiting -= 1
+        runs = {v: self.done[(stem, v)] for v in VARIANTS}
+        for r in runs.values():
+            if isinstance(r, Exception):
+                raise r
+        return Runs(**runs)
+
+    def close(self):
+        with self.cond:
+            self.closed, self.order = True, []
+            self.cond.notify_all()
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+    def _schedule(self):
+        with self.cond:
+            while not self.closed:
+                if self.order and self.running < (2 if self.waiting else 1):
+                    key = self.order.pop(0)
+                    self.started.add(key)
+                    self.running += 1
+                    self.pool.submit(_graded, *key, self.root).add_done_callback(partial(self._finished, key))
+                else:
+                    self.cond.wait()
+
+    def _finished(self, key, future):
         try:
-            _RUNS[stem] = _run_both(notebooks(stem)[0], tmp_path_factory.mktemp(stem))
-        except Exception as e:  # kept: the notebook's other tests fail the same way, without a rerun
-            _RUNS[stem] = e
-    if isinstance(_RUNS[stem], Exception):
-        raise _RUNS[stem]
-    return _RUNS[stem]
+            result = future.result()
+        except Exception as e:  # kept: the notebook's tests fail with it
+            result = e
+        with self.cond:
+            self.done[key] = result
+            self.running -= 1
+            self.cond.notify_all()
 
 
-class _ThreadStdout(io.TextIOBase):
-    """sys.stdout while the variants run: a registered thread's prints go to its own buffer."""
+def up_to_the_last_check(nb):
+    """The notebook up to the cell that checks its last exercise (the code cell after it). What follows
+    runs in the committed variant, on the same definitions: a stub's check hands the notebook the
+    reference answer, the code the answered variant has pasted in."""
+    from fdp_lite.grade import exercise_cells
 
-    def __init__(self, fallback):
-        self.fallback, self.buffers = fallback, {}
-
-    def write(self, text):
-        return self.buffers.get(threading.get_ident(), self.fallback).write(text)
-
-    def flush(self):
-        self.fallback.flush()
+    last = max(nb.cells.index(cell) for cell, _ in exercise_cells(nb))
+    check = next(i for i in range(last + 1, len(nb.cells)) if nb.cells[i].cell_type == "code")
+    assert ".check_" in nb.cells[check].source, f"cell {check} does not check the last exercise"
+    nb.cells = nb.cells[:check + 1]
+    return nb
 
 
-def _run_both(path, root):
-    filled = root / "answered" / path.name
-    filled.parent.mkdir()
-    nbformat.write(fdp_lite.grade.fill_solutions(nbformat.read(path, as_version=4)), filled)
-    number = fdp_lite.grade.notebook_number(path)
-    jobs = {"committed": (path, ["grade", str(path)], root / "committed", COMMITTED_OPTIONS.get(number, {})),
-            "answered": (filled, ["grade", str(filled), "--json"], root / "answered-executed", {})}
-    options = {str(nb): {"out_dir": out, **extra} for nb, _, out, extra in jobs.values()}
-    for _, _, out, _ in jobs.values():
-        out.mkdir()
-    results, real_grade = {}, fdp_lite.grade.grade
+def _graded(stem, variant, root):
+    """In a worker: `python -m fdp_lite grade ...` on one variant, its grade() given the variant's options;
+    what the command printed, its exit code and grade's result."""
+    import fdp_lite.grade
+    from fdp_lite.__main__ import main
+    from fdp_lite.course import notebooks
+
+    path, work = notebooks(stem)[0], root / stem / variant
+    out_dir = work / "executed"
+    out_dir.mkdir(parents=True)
+    options = {"out_dir": out_dir}
+    if variant == "answered":
+        filled = work / path.name
+        nbformat.write(up_to_the_last_check(fdp_lite.grade.fill_solutions(nbformat.read(path, as_version=4))), filled)
+        argv = ["grade", str(filled), "--json"]
+    else:
+        options.update(COMMITTED_OPTIONS.get(fdp_lite.grade.notebook_number(path), {}))
+        argv = ["grade", str(path)]
+    real_grade, result, printed = fdp_lite.grade.grade, {}, io.StringIO()
 
     def keeping(notebook, budget="fast"):  # what the command calls: grade(args.notebook, args.budget)
-        results[str(notebook)] = result = real_grade(notebook, budget, **options[str(notebook)])
+        result.update(real_grade(notebook, budget, **options))
         return result
 
-    stdout = _ThreadStdout(sys.stdout)
-
-    def command(argv):
-        buffer = stdout.buffers[threading.get_ident()] = io.StringIO()
-        try:
-            return main(argv), buffer.getvalue()
-        finally:
-            del stdout.buffers[threading.get_ident()]
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(fdp_lite.grade, "grade", keeping)
-        mp.setattr(sys, "stdout", stdout)
-        with ThreadPoolExecutor(2) as pool:
-            futures = {name: pool.submit(command, argv) for name, (_, argv, _, _) in jobs.items()}
-            done = {name: f.result() for name, f in futures.items()}
-    return Runs(**{name: Graded(code, text, results[str(nb)], out / path.name)
-                   for name, (nb, _, out, _) in jobs.items() for code, text in [done[name]]})
+    fdp_lite.grade.grade = keeping
+    try:
+        with contextlib.redirect_stdout(printed):  # one run at a time in this process
+            code = main(argv)
+    finally:
+        fdp_lite.grade.grade = real_grade
+    return Graded(code, printed.getvalue(), dict(result), out_dir / path.name)

@@ -35,7 +35,6 @@ from browser_helpers import (
     save_png,
     shaded_pixels,
 )
-from notebook_runs import executed
 
 try:
     from playwright.sync_api import Error as PlaywrightError
@@ -332,7 +331,8 @@ def measure_scenes(page, shots, name, expect):
             img = decode_png(png)
             colours = {label: count(img) for label, (count, _) in want.items()}
             polls.append((round(time.monotonic() - t0, 1), bool(gl), round(changed_share(img), 2), colours))
-            ok = gl and all(colours[label] >= n for label, (_, n) in want.items())
+            ok = (gl and changed_share(img) > MIN_CHANGED["meshcat"]  # what the tests check, drawn in full
+                  and all(colours[label] >= n for label, (_, n) in want.items()))
             if ok or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
@@ -360,7 +360,8 @@ def measure_viewers(page, shots, name, expect):
             png = shot(page, el)
             img = decode_png(png)
             colours = {i: colour_pixels(img, PALETTE[i]) for i in range(len(PALETTE))}
-            ok = not loading and all(colours[i] >= MIN_SERIES_PX for i in want)
+            ok = (not loading and changed_share(img) > MIN_CHANGED["rerun"]
+                  and all(colours[i] >= MIN_SERIES_PX for i in want))
             if ok or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
@@ -550,13 +551,14 @@ def test_server_shuts_down_cleanly(lab):
     assert not leftovers, f"processes left after the server shut down: {leftovers}"
 
 
-def test_an_exported_page_shows_its_meshcat_scene_offline(lab, tmp_path, tmp_path_factory):
+@pytest.mark.notebook_run("00_tools_tour")
+def test_an_exported_page_shows_its_meshcat_scene_offline(lab, tmp_path, notebook_runs):
     """`python -m fdp_lite course` exports each executed notebook to build/html/: notebook 00's page,
     opened from disk, draws its meshcat scene (WebGL, the ball's red) and asks nothing of the network.
     The page is exported from notebook 00's committed run of the session (tests/notebook_runs.py)."""
     from fdp_lite.course import export_html
 
-    run = executed("00_tools_tour", tmp_path_factory).committed
+    run = notebook_runs.get("00_tools_tour").committed
     assert run.result["status"] == "ok", run.result["error"]
     page_path = export_html(run.executed, tmp_path)
     context = lab.browser.new_context(viewport=VIEWPORT, device_scale_factor=1)

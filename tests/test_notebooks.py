@@ -8,7 +8,6 @@ import re
 
 import nbformat
 import pytest
-from notebook_runs import executed
 
 from fdp_lite.__main__ import main
 from fdp_lite.course import export_html, notebooks
@@ -19,13 +18,14 @@ from fdp_lite.grade import exercise_cells, notebook_number
 NOTEBOOK_LIMIT_S = 60
 
 
-@pytest.mark.parametrize("path", notebooks(), ids=lambda p: p.stem)
-def test_notebook_runs_as_committed_and_with_the_reference_answers(path, tmp_path_factory):
+@pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.notebook_run(p.stem)) for p in notebooks()],
+                         ids=lambda p: p.stem)
+def test_notebook_runs_as_committed_and_with_the_reference_answers(path, notebook_runs):
     """Two runs side by side, one kernel per core, each through `python -m fdp_lite grade`: the committed
     notebook (every exercise 'not attempted', in the notebook's output and in the command's table;
     exit code 1) and a copy with the reference answers pasted in (--json: every exercise 'passed',
     exit code 0)."""
-    runs = executed(path.stem, tmp_path_factory)
+    runs = notebook_runs.get(path.stem)
     result = runs.committed.result
     assert result["status"] == "ok", result["error"]
     assert result["seconds"] < NOTEBOOK_LIMIT_S, f"{path.stem} took {result['seconds']} s"
@@ -99,11 +99,12 @@ def test_only_selects_and_rejects(tmp_path):
         notebooks("7", tmp_path)
 
 
-def test_a_saved_notebook_with_inline_plots_stays_small_at_the_default_viewer_asset(tmp_path_factory):
+@pytest.mark.notebook_run("03_fdp_router_2d")
+def test_a_saved_notebook_with_inline_plots_stays_small_at_the_default_viewer_asset(notebook_runs):
     """JupyterLab's default here: rerun's viewer served by the kernel on localhost, so a saved notebook holds
     only references (RERUN_NOTEBOOK_ASSET=inline would embed ~23 MB per plot: 03 measured 231 MB). Notebook
     03's committed run keeps its plots inline at that asset (tests/notebook_runs.py)."""
-    run = executed("03_fdp_router_2d", tmp_path_factory).committed
+    run = notebook_runs.get("03_fdp_router_2d").committed
     assert run.result["status"] == "ok", run.result["error"]
     saved = nbformat.read(run.executed, as_version=4)
     widgets = [o for c in saved.cells if c.cell_type == "code" for o in c.outputs
@@ -113,10 +114,11 @@ def test_a_saved_notebook_with_inline_plots_stays_small_at_the_default_viewer_as
     assert size < 5e6, f"saved notebook 03 is {size / 1e6:.1f} MB"
 
 
-def test_an_exported_page_is_self_contained(tmp_path, tmp_path_factory):
+@pytest.mark.notebook_run("00_tools_tour")
+def test_an_exported_page_is_self_contained(tmp_path, notebook_runs):
     """Notebook 00's executed notebook as `course` exports it: its meshcat scene inline, nothing loaded
     from the network."""
-    run = executed("00_tools_tour", tmp_path_factory).committed
+    run = notebook_runs.get("00_tools_tour").committed
     assert run.result["status"] == "ok", run.result["error"]
     text = export_html(run.executed, tmp_path).read_text()
     assert text.count("<iframe srcdoc=") >= 1, "the meshcat scene is not inline"

@@ -18,6 +18,14 @@ from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, re
 from fdp_lite.studies.table import ResultsTable
 
 TIMINGS = {"train_seconds", "eval_seconds", "checkpoint", "train_seconds_mean", "train_seconds_max"}
+TWO_TASKS = {"reach": "pretrain", "stack": "pretrain"}  # the arm suite's cheapest pretraining tasks
+
+
+def two_arm_tasks(monkeypatch, *modules):
+    """The arm suite cut to two pretraining tasks for these studies: the same code, half the episodes."""
+    small = dataclasses.replace(suite("arm"), tasks=TWO_TASKS)
+    for module in modules:
+        monkeypatch.setattr(module, "get_suite", lambda name: small if name == "arm" else suite(name))
 
 
 def test_multitask_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
@@ -25,7 +33,8 @@ def test_multitask_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
     (and says so), keeps its numbers, and runs the rest; a corrupted checkpoint is not trusted."""
     out = tmp_path / "results" / "table.json"
     env = {**os.environ, "FDP_BUILD_DIR": str(tmp_path / "build")}
-    code = (f"from fdp_lite.studies import multitask as m; "
+    code = ("import dataclasses; from fdp_lite.envs import suite; from fdp_lite.studies import multitask as m; "
+            f"m.get_suite = lambda name: dataclasses.replace(suite(name), tasks={TWO_TASKS!r}); "
             f"m.reproduce('fast', 1, {str(out)!r}, policies=('dp', 'fdp'), jobs_at_once=1, progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True)
     first = None
@@ -46,6 +55,7 @@ def test_multitask_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
     assert sum(len(p["per_seed"]) for p in table["policies"].values()) < 2
 
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    two_arm_tasks(monkeypatch, multitask)
     done = multitask.reproduce("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
     printed = capsys.readouterr().out
     kind = [k for k, p in table["policies"].items() if p["per_seed"]][0]
@@ -80,6 +90,7 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
     """A rerun skips a row already done and keeps the rows scored from its model; the study's
     models stay out of the table's folder when the table is in a results/ folder."""
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    two_arm_tasks(monkeypatch, recipe)
     monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}},
                                                 "eval_only": {"DDIM-2 sampler": dict(num_inference_steps=2)}})
     out = tmp_path / "results" / "recipe.json"
@@ -95,7 +106,7 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
 def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adaptation, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
     out = tmp_path / "adapt.json"
-    table = adaptation.reproduce("fast", seeds=1, out=out)  # from the committed multitask checkpoints
+    table = adaptation.reproduce("fast", seeds=1, out=out, jobs_at_once=1)  # from the committed multitask checkpoints
     assert set(table["rows"]) == {"dp/full/3", "fdp/new_module/3"} and set(table["pretrained"]) == {"dp"}
     full, new = table["rows"]["dp/full/3"], table["rows"]["fdp/new_module/3"]
     assert new["trainable_params"] < new["params"] and full["trainable_params"] == full["params"]
@@ -105,7 +116,7 @@ def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, cap
                    for v in [*r["new_tasks"].values(), *r["old_tasks"].values()])
     assert json.loads(out.read_text())["rows"] == table["rows"]
     capsys.readouterr()
-    again = adaptation.reproduce("fast", seeds=1, out=out)
+    again = adaptation.reproduce("fast", seeds=1, out=out, jobs_at_once=1)
     assert "0 jobs to run" in capsys.readouterr().out and again["rows"] == table["rows"]
 
 
@@ -135,7 +146,7 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
 def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adapt_tuning, "STUDY", {**adapt_tuning.STUDY, "strategies": (("fdp", "router"),)})
     out = tmp_path / "tune.json"
-    assert main(["reproduce", "arm-adapt-tuning", "--budget", "fast", "--out", str(out)]) == 0
+    assert main(["reproduce", "arm-adapt-tuning", "--budget", "fast", "--out", str(out), "--jobs", "1"]) == 0
     table = json.loads(out.read_text())
     assert len(table["rows"]) == 2 and table["choice"] in [{"steps": 10, "lr": lr} for lr in (1e-4, 1e-3)]
     assert "50000" in table["validation"] and table["command"].startswith("python -m fdp_lite reproduce")
@@ -145,6 +156,7 @@ def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkey
 
 def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
     monkeypatch.setattr(components, "COMPONENTS", (2, 4))
+    two_arm_tasks(monkeypatch, components)
     table = components.reproduce("fast", out=tmp_path / "c.json")
     assert set(table["rows"]) == {"K=2", "K=2, matched parameters", "K=4"}
     k2, m2 = table["rows"]["K=2"], table["rows"]["K=2, matched parameters"]
@@ -160,6 +172,7 @@ def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
     """The same fast study here and on a local Ray instance (its job in a Ray worker process): the
     same table, but for timings and checkpoint paths."""
     pytest.importorskip("ray")
+    two_arm_tasks(monkeypatch, recipe)
     monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}}, "eval_only": {}})
     tables = {ex: recipe.reproduce("fast", tmp_path / ex / "r.json", executor=ex, progress=False)
               for ex in ("local", "ray")}

@@ -1,5 +1,5 @@
 """Running a study's jobs: on this machine with `concurrent.futures` (a pool of spawn processes, one
-torch thread each; a single job runs in this process, no pool), or on a Ray cluster
+torch thread each; one job, or one at a time, runs in this process, no pool), or on a Ray cluster
 (`executor="ray"`: `ray.init(address)`; no address starts a local Ray instance on this machine).
 
 The demonstrations every job needs are collected first (in parallel, one task per process), so
@@ -41,11 +41,12 @@ def run_jobs(jobs, on_result, jobs_at_once=2, progress=True, executor="local", a
 
     if executor == "ray":
         return _run_ray(jobs, missing, done, jobs_at_once, progress, address)
-    if len(jobs) == 1:  # one job: in this process, no pool to start
+    if len(jobs) == 1 or jobs_at_once == 1:  # one at a time: in this process, no pool to start
         for n in missing:
             _report_collected(_collect(n), progress)
-        key, job = next(iter(jobs.items()))
-        return done(key, run_job(job))
+        for key, job in jobs.items():
+            done(key, run_job(job))
+        return
     with ProcessPoolExecutor(max_workers=min(jobs_at_once, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
         for collected in pool.map(_collect, missing):
             _report_collected(collected, progress)
