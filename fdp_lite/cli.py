@@ -12,8 +12,9 @@ import sys
 
 from .budget import BUDGETS, DEFAULT
 from .envs import REGISTRY as SUITES
+from .paths import check_writable
 from .report import table
-from .settings import TRAIN_MODES
+from .settings import MAX_EPISODES, TRAIN_MODES
 from .studies import EXPERIMENTS, RESULTS
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
@@ -21,8 +22,8 @@ STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adap
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------
-def at_least(low):
-    """An argparse type: an integer >= low ("--flag: got 0, expected >= 1")."""
+def at_least(low, high=None):
+    """An argparse type: an integer >= low, and <= high if given ("--flag: got 0, expected >= 1")."""
     def parse(text):
         try:
             value = int(text)
@@ -30,6 +31,8 @@ def at_least(low):
             raise argparse.ArgumentTypeError(f"got {text!r}, expected an integer >= {low}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"got {value}, expected >= {low}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"got {value}, expected at most {high}")
         return value
     return parse
 
@@ -95,7 +98,9 @@ def build_parser():
     p.add_argument("--checkpoint", required=True, help="a policy checkpoint, or 'expert' for the scripted experts")
     p.add_argument("--tasks", required=True, type=task_list,
                    help="comma-separated task names (arm tasks or MetaWorld tasks, e.g. door-open)")
-    p.add_argument("--episodes", type=at_least(1), default=40)
+    p.add_argument("--episodes", type=at_least(1, MAX_EPISODES), default=40,
+                   help=f"episodes per task, at most {MAX_EPISODES} (each plays in an environment of its own, all "
+                        f"in lockstep)")
     p.add_argument("--seed", type=at_least(0), default=1000)
     p.add_argument("--video", default=None, help="write an mp4 of the first episodes to this folder")
     p.add_argument("--json", action="store_true")
@@ -138,8 +143,12 @@ def build_parser():
     p.add_argument("experiment", choices=EXPERIMENTS)
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seeds", type=at_least(1), default=3)
-    p.add_argument("--out", default=None, help="the results JSON (default data/results/<experiment>.json, "
-                                                 "dashes as underscores)")
+    p.add_argument("--out", default=None, help="the results JSON (default, dashes as underscores: at the course "
+                                                 "budget the committed data/results/<experiment>.json, at the "
+                                                 "others build/results/<experiment>.json); a file there from "
+                                                 "other settings is not overwritten")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start a new table at --out even when the file there holds other results (they are lost)")
     p.add_argument("--pretrained", default=None, help="arm-adaptation, arm-adapt-tuning, arm-components, arm-demos, "
                                                       "metaworld-adaptation: the multitask results they start from "
                                                       "or reuse (default data/results/<suite>_multitask.json)")
@@ -158,8 +167,12 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (ValueError, FileNotFoundError) as e:
-        parser.error(str(e))
+    except KeyboardInterrupt as e:  # Ctrl-C: what was kept (a study says), no traceback
+        print(f"{parser.prog} {args.command}: interrupted" + (f": {e}" if str(e) else ""), file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as e:  # bad input, a broken file, a path that cannot be written: one line
+        parser.error(str(e) if not isinstance(e, OSError) or not e.filename else
+                     f"{e.filename}: {e.strerror or e}")
 
 
 # -- the commands: each takes the parsed arguments and returns an exit code -----------------------
@@ -258,6 +271,8 @@ def eval_command(args):
     from .evaluate import evaluate, load_agent  # torch
 
     suite, tasks = resolve(args.tasks)  # tasks of one suite, checked before any episode
+    if args.video:
+        check_writable(args.video, "--video", folder=True)
     agent = load_agent(args.checkpoint)
     results = [evaluate(agent, t, args.episodes, args.seed, video_dir=args.video, progress=not args.json, suite=suite)
                for t in tasks]
@@ -387,9 +402,10 @@ def reproduce_command(args):
 
     torch.set_num_threads(args.threads)
     command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
-    result = studies.reproduce(args.experiment, budget=args.budget, seeds=args.seeds,
-                               out=args.out or RESULTS[args.experiment], pretrained=args.pretrained,
-                               jobs_at_once=args.jobs, command=command, executor=args.executor, address=args.address)
+    out = args.out or (RESULTS[args.experiment] if args.budget == "course" else None)  # None: build/results/
+    result = studies.reproduce(args.experiment, budget=args.budget, seeds=args.seeds, out=out,
+                               pretrained=args.pretrained, jobs_at_once=args.jobs, command=command,
+                               executor=args.executor, address=args.address, overwrite=args.overwrite)
     for line in studies.study(args.experiment).lines(result):
         print(line)
     return 0

@@ -2,21 +2,23 @@
 self-contained HTML page in build/html/ (meshcat scenes inline), then print a summary.
 
 Each notebook runs in a fresh kernel with FDP_BUDGET (its step counts) and FDP_NOTEBOOK (its
-name, under which it records a headline number) set. A failing notebook is reported with the
-cell that failed, and makes the run exit non-zero.
+name, under which it records a headline number) set. A failing notebook (a cell that raises or
+times out, or a kernel that dies) is reported with the cell that failed, the other notebooks still
+run, and the run exits non-zero.
 """
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
 import nbformat
 from nbclient import NotebookClient
-from nbclient.exceptions import CellExecutionError, CellTimeoutError
+from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
 from tqdm.auto import tqdm
 
 from .budget import check
-from .paths import REPO, build_dir
+from .paths import REPO, build_dir, write_json_atomic
 from .report import table
 
 NOTEBOOKS = REPO / "notebooks"
@@ -25,8 +27,12 @@ CELL_TIMEOUT = {"fast": 300, "course": 3600, "full": None}
 
 def notebooks(only=None, directory=NOTEBOOKS):
     """The course's notebooks in order; `only` keeps those whose name starts with one of the
-    comma-separated prefixes (e.g. '02' or '01,03')."""
+    comma-separated prefixes (e.g. '02' or '01,03'). A ValueError when `directory` holds none
+    (or is no folder)."""
     found = sorted(Path(directory).glob("[0-9][0-9]_*.ipynb"))
+    if not found:
+        raise ValueError(f"--dir: got {str(directory)!r}, expected a folder with the course's notebooks "
+                         "(NN_*.ipynb)")
     if only:
         prefixes = [p.strip() for p in str(only).split(",") if p.strip()]
         found = [p for p in found if any(p.stem.startswith(x) for x in prefixes)]
@@ -37,7 +43,8 @@ def notebooks(only=None, directory=NOTEBOOKS):
 
 
 def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plots=False, env=None):
-    """Execute one notebook; returns a dict with name, seconds, status, headline, error.
+    """Execute one notebook; returns a dict with name, seconds, status, headline, error. A cell that
+    raises or times out, or a kernel that dies, gives status FAILED and an error naming the cell.
 
     The kernel gets this process's environment plus the course's variables and `env`; this
     process's own environment is left alone, so notebooks can run side by side in threads."""
@@ -59,6 +66,8 @@ def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plot
     # a graceful shutdown waited 1-3 s per notebook for the interpreter's teardown
     client = NotebookClient(nb, timeout=CELL_TIMEOUT[budget], kernel_name="python3", shutdown_kernel="immediate",
                             resources={"metadata": {"path": str(path.parent)}})
+    current = {"cell": None}  # the cell running now: the one to blame when the kernel dies
+    client.on_cell_start = lambda cell, cell_index: current.update(cell=cell_index)
     if progress is not None:
         progress.reset(total=len(code_cells))
         progress.set_description(name)
@@ -70,6 +79,9 @@ def run_notebook(path, budget="course", out_dir=None, progress=None, inline_plot
     except (CellExecutionError, CellTimeoutError) as e:
         record["status"] = "FAILED"
         record["error"] = _describe_failure(nb, e)
+    except DeadKernelError as e:  # os._exit, a crash in native code, out of memory
+        record["status"] = "FAILED"
+        record["error"] = f"{_cell_label(nb, current['cell'])}: the kernel died ({type(e).__name__}: {e})"
     record["seconds"] = round(time.perf_counter() - start, 1)
     nbformat.write(nb, out_dir / path.name)
     if headline_file.exists():
@@ -83,12 +95,15 @@ JUPYTER_SETTINGS = {"fdp_course.json": ("etc", "jupyter", "jupyter_server_config
 
 
 def install_jupyter_settings(prefix=None):
-    """Copy the course's Jupyter settings (fdp_lite/jupyter/: no news feed, no update check) into
+    """Merge the course's Jupyter settings (fdp_lite/jupyter/: no news feed, no update check) into
     the virtual environment's etc/ and share/ (`prefix`, default sys.prefix); returns the paths
-    written. Outside a virtual environment it writes nothing."""
-    import shutil
-    import sys
+    written. Outside a virtual environment it writes nothing.
 
+    Each file is {section: {key: value}} (a JupyterLab plugin, or the server's LabApp): the course's
+    keys are set in their section, every other key and section of an existing file stays, and the
+    file is replaced atomically; installing twice gives the same file. An existing file that is not
+    a JSON object is left as it is, with a one-line warning naming it on stderr (the notebooks run
+    the same without these settings)."""
     if prefix is None:
         if sys.prefix == sys.base_prefix:
             return []
@@ -96,9 +111,19 @@ def install_jupyter_settings(prefix=None):
     written = []
     for name, parts in JUPYTER_SETTINGS.items():
         target = Path(prefix).joinpath(*parts) / name
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(Path(__file__).parent / "jupyter" / name, target)
-        written.append(target)
+        ours = json.loads((Path(__file__).parent / "jupyter" / name).read_text())
+        try:
+            settings = json.loads(target.read_text()) if target.exists() else {}
+            if not isinstance(settings, dict):
+                raise ValueError(f"got a {type(settings).__name__}")
+        except ValueError as e:  # json.JSONDecodeError and UnicodeDecodeError are ValueErrors
+            print(f"warning: {target}: expected a JSON object ({e}); left as it is, without the course's "
+                  "settings", file=sys.stderr)
+            continue
+        for section, keys in ours.items():
+            mine = settings.get(section)
+            settings[section] = {**(mine if isinstance(mine, dict) else {}), **keys}
+        written.append(write_json_atomic(target, settings, indent=2))
     return written
 
 
@@ -120,12 +145,17 @@ def export_html(notebook_path, out_dir=None):
     return page
 
 
+def _cell_label(nb, i):
+    """'cell 2 (`its first line`)'."""
+    first = next((ln for ln in nb.cells[i].source.splitlines() if ln.strip()), "")
+    return f"cell {i} (`{first.strip()[:60]}`)"
+
+
 def _describe_failure(nb, exc):
     for i, cell in enumerate(nb.cells):
         for out in cell.get("outputs", []):
             if out.get("output_type") == "error":
-                first = next((ln for ln in cell.source.splitlines() if ln.strip()), "")
-                return f"cell {i} (`{first.strip()[:60]}`): {out['ename']}: {out['evalue']}"
+                return f"{_cell_label(nb, i)}: {out['ename']}: {out['evalue']}"
     return f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
 
 

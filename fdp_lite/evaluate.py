@@ -43,6 +43,7 @@ from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
 from .envs import suite_of_task
+from .settings import MAX_EPISODES
 from .stats import wilson_interval  # noqa: F401  (evaluate's intervals; imported from here by the exercises)
 from .vecenv import LocalVecEnv, check_workers, vector_env
 
@@ -181,7 +182,7 @@ def evaluate(agent, task, episodes, seed=1000, video_dir=None, video_episodes=2,
     if workers > 1 and type(agent_) is PolicyAgent and not agent_.image_shape and not videos:
         vec = vector_env(task, episodes, space, workers, suite)
     else:
-        vec = LocalVecEnv(env_pool(task, episodes, space, suite), _hooks(agent_, videos))
+        vec = LocalVecEnv(env_pool(task, episodes, space, suite, progress), _hooks(agent_, videos))
     return _run(agent_, vec, _Plan(seed, episodes, episodes, progress, start, videos))
 
 
@@ -201,14 +202,15 @@ def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_
 _POOL = {}
 
 
-def env_pool(task, n, action_space=None, suite=None):
+def env_pool(task, n, action_space=None, suite=None, progress=False):
     """n environments of `task` (`suite.make_env`; None: the task's suite) reading actions in
     `action_space`, built once per process and reused (every episode starts with reset(seed), which
-    sets the whole state; building one takes ~60 ms)."""
+    sets the whole state; building one takes ~60 ms). `progress`: a bar while more than 20 are built."""
     suite = suite_of_task(task, suite)
     action_space = suite.check_action_space(action_space)
     pool = _POOL.setdefault((suite.check_task(task), action_space), [])
-    while len(pool) < n:
+    for _ in tqdm(range(n - len(pool)), desc=f"build {task} environments", mininterval=1.0,
+                  disable=not progress or n - len(pool) <= 20):
         pool.append(suite.make_env(task, action_space=action_space))
     return pool[:n]
 
@@ -237,8 +239,8 @@ def _check_args(task, episodes, seed, suite, video_dir, video_episodes):
     """(the Suite, task, episodes, seed), checked: the suite resolved here, once, for all below."""
     suite = suite_of_task(task, suite)
     suite.check_task(task)
-    if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
-        raise ValueError(f"episodes: got {episodes!r}, expected an integer >= 1")
+    if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"episodes: got {episodes!r}, expected an integer from 1 to {MAX_EPISODES}")
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: got {seed!r}, expected an integer >= 0")
     if video_dir and video_episodes and not suite.videos:

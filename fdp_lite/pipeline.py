@@ -25,7 +25,7 @@ from .data import SequenceDataset, collect, concat, load_demos
 from .envs import resolve, suites
 from .evaluate import evaluate
 from .normalizer import fit_normalizer
-from .paths import build_dir, repo_relative, write_json_atomic
+from .paths import build_dir, check_writable, repo_relative, write_json_atomic
 from .policies import POLICIES, PolicyConfig, make_policy, match_params
 from .settings import Recipe, TrainSettings
 from .train import fit
@@ -119,7 +119,7 @@ def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None,
     if held_out:
         warnings.warn(f"tasks: {held_out} are held out for adaptation (split 'adapt'); training on them "
                       f"leaks the adaptation tasks into pretraining", stacklevel=2)
-    out = Path(out) if out else build_dir("checkpoints") / f"{suite.name}_{kind}_s{seed}.pt"
+    out = check_writable(out or build_dir("checkpoints") / f"{suite.name}_{kind}_s{seed}.pt")
     demos = concat([load_demos(p) for p in demo_paths(names, s.demos, demos_dir, progress, recipe.settle)])
     train_demos, val_demos = split_episodes(demos)
     fields = suite.policy_fields(recipe, demos.obs_dim)
@@ -151,9 +151,12 @@ def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, ba
             log["val_mse"].append({"step": step, "epoch": round(step * s.batch / len(data), 2),
                                    "mse": round(validation_mse(result.ema, val_batch), 5)})
 
+    # resumable: a run cut off goes on from its last saved state (`<out>.train-state.pt`), if it is this run's
     result = fit(policy, data.batch_fn(s.batch, balance_tasks=balance), s.steps, lr=s.lr, params=params,
                  seed=seed, progress=progress, desc=desc, callback=validate,
-                 callback_every=max(1, s.steps // s.val_points), mode=s.mode)
+                 callback_every=max(1, s.steps // s.val_points), mode=s.mode,
+                 state_file=Path(str(out) + ".train-state.pt"), state_extra={"val_mse": log["val_mse"]},
+                 state_key={k: v for k, v in log.items() if k != "val_mse"})
     log["train_seconds"] = round(result.seconds, 1)
     log["train_mode"] = result.mode
     log["loss"] = [round(x, 5) for x in result.losses]
@@ -189,6 +192,7 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
                          f"MoDE checkpoint (a {policy.kind!r} policy has no components or experts to add to)")
     if strategy != "new_module":
         trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
+    out = check_writable(out or build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt")
     c = policy.config
     settle = policy.extra.get("recipe", {}).get("settle", suite.recipe.settle)
     train_demos, val_demos = split_episodes(concat([load_demos(p) for p in demo_paths(names, s.demos, None, progress,
@@ -202,7 +206,6 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     policy.requires_grad_(False)  # no gradients for what stays frozen (faster; e.g. router-only skips the denoisers)
     for p in params:
         p.requires_grad_(True)
-    out = Path(out) if out else build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt"
     log = {"suite": suite.name, "tasks": names, "pretrain_tasks": pretrained_on,
            "adapted_from": repo_relative(checkpoint), "policy": policy.kind, "strategy": strategy,
            "copied_component": source, "budget": budget, "seed": seed, "params": policy.num_params(),

@@ -8,6 +8,9 @@ the two by `split_change`.
 """
 from dataclasses import asdict, dataclass, fields, replace
 
+# evaluation episodes per task at most: each plays in an environment of its own, all in lockstep (an
+# arm environment takes ~60 ms to build and a few MB; the course's largest evaluation is 100)
+MAX_EPISODES = 1000
 PREDICTIONS = ("sample", "epsilon")
 ACTIONS = ("joint_abs", "joint_rel", "ee_abs", "ee_rel", "delta")
 OBS = ("all", "absolute")

@@ -18,6 +18,7 @@ without bf16, was slower than fp32 on the course's machine, so it is not offered
 """
 import copy
 import functools
+import json
 import math
 import os
 import shutil
@@ -26,12 +27,14 @@ import time
 import warnings
 from contextlib import nullcontext
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 from tqdm.auto import tqdm
 
 from .settings import TRAIN_MODES
 
+SAVE_EVERY_S = 120.0  # a resumable run saves its training state this often (`fit`'s state_file)
 COMPILE_MIN_STEPS = 2000  # compiling costs ~20-40 s on a 2-core CPU: only worth it for runs this long
 
 
@@ -165,7 +168,8 @@ class Trainer:
 
 def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(0.95, 0.999), grad_clip=1.0,
         ema_power=0.75, params=None, figure=None, seed=0, progress=True, desc="train", log_every=10,
-        callback=None, callback_every=None, mode="fp32"):
+        callback=None, callback_every=None, mode="fp32", state_file=None, save_every=SAVE_EVERY_S, state_extra=None,
+        state_key=None):
     """Train `model` (anything with `compute_loss(batch)`) for `steps` gradient steps.
 
     batch_fn(generator) -> batch draws one batch, and `model.compute_loss(batch, generator)` its
@@ -173,14 +177,23 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
     (e.g. a `fdp_lite.viz.plots.Figure`) receives the loss through `figure.log_scalar(name, value, step)`;
     `callback(step, result)` runs every `callback_every` steps and after the last (e.g. validation);
     `mode`: one of TRAIN_MODES (the module docstring).
+
+    `state_file`: the run's training state (weights, EMA, optimizer and schedule, the generator, the
+    losses, the step, and the lists or dicts of `state_extra`, e.g. a validation log the callback
+    fills) is saved there every `save_every` seconds, and a run that finds one there, saved by a run of
+    the same length, mode and `state_key` (anything JSON-like that names the run: its settings), goes
+    on from it: the same weights, bit for bit, as a run never cut off (in the fp32 and fused modes).
+    The file is removed when the run ends.
     """
     trainer = Trainer(model, steps, lr, warmup, weight_decay, betas, grad_clip, ema_power, params, mode)
     gen = torch.Generator().manual_seed(seed)
     result = FitResult(model, trainer.ema, mode=trainer.mode)
-    start = time.perf_counter()
+    key = {"steps": steps, "mode": trainer.mode, "run": state_key}
+    first, before = _resume(state_file, trainer, gen, result, key, state_extra)
+    start = saved = time.perf_counter()
     model.train()
-    bar = tqdm(range(steps), desc=desc + ("" if trainer.mode == "fp32" else f" [{trainer.mode}]"),
-               disable=not progress, mininterval=1.0)
+    bar = tqdm(range(first, steps), desc=desc + ("" if trainer.mode == "fp32" else f" [{trainer.mode}]"),
+               disable=not progress, mininterval=1.0, initial=first, total=steps)
     for step in bar:
         value = trainer.step(batch_fn(gen), gen)
         result.losses.append(value)
@@ -191,9 +204,56 @@ def fit(model, batch_fn, steps, lr=1e-3, warmup=None, weight_decay=1e-6, betas=(
                 figure.log_scalar("loss", value, step)
         if callback is not None and ((step + 1) % (callback_every or steps) == 0 or step == steps - 1):
             callback(step + 1, result)
+        if state_file is not None and step < steps - 1 and time.perf_counter() - saved >= save_every:
+            _save_state(state_file, trainer, gen, result, key, state_extra, before + time.perf_counter() - start)
+            saved = time.perf_counter()
     model.eval()
-    result.seconds = time.perf_counter() - start
+    result.seconds = before + time.perf_counter() - start
+    if state_file is not None:
+        Path(state_file).unlink(missing_ok=True)
     return result
+
+
+def _save_state(path, trainer, gen, result, key, extra, seconds):
+    from .paths import replace_atomically
+
+    state = {"format": "fdp_lite-train-state-1", "key": json.dumps(key, sort_keys=True), "step": trainer.count,
+             "model": trainer.model.state_dict(), "ema": trainer.ema.state_dict(), "opt": trainer.opt.state_dict(),
+             "sched": trainer.sched.state_dict(), "generator": gen.get_state(), "losses": list(result.losses),
+             "seconds": seconds, "extra": copy.deepcopy(extra or {})}
+    replace_atomically(path, lambda tmp: torch.save(state, tmp))
+
+
+def _resume(path, trainer, gen, result, key, extra):
+    """(the first step to run, the seconds already spent): from the state at `path` when there is
+    one of this run (`key`: its length, mode and settings), else (0, 0)."""
+    if path is None or not Path(path).exists():
+        return 0, 0.0
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # a state cut short: start again, and say so
+        warnings.warn(f"{path}: training state unreadable ({type(e).__name__}); starting from step 0", stacklevel=3)
+        return 0, 0.0
+    if not isinstance(state, dict) or state.get("format") != "fdp_lite-train-state-1" or \
+            state.get("key") != json.dumps(key, sort_keys=True):
+        warnings.warn(f"{path}: training state of another run; starting from step 0", stacklevel=3)
+        return 0, 0.0
+    trainer.model.load_state_dict(state["model"])
+    trainer.ema.load_state_dict(state["ema"])
+    trainer.opt.load_state_dict(state["opt"])
+    trainer.sched.load_state_dict(state["sched"])
+    gen.set_state(state["generator"])
+    trainer.count = state["step"]
+    result.losses[:] = state["losses"]
+    for name, value in (extra or {}).items():  # in place: the caller holds these
+        saved = state["extra"].get(name, type(value)())
+        if isinstance(value, list):
+            value[:] = saved
+        else:
+            value.clear()
+            value.update(saved)
+    print(f"resuming from step {trainer.count} of {key['steps']} ({path})", flush=True)
+    return trainer.count, state["seconds"]
 
 
 def _device(model):

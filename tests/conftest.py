@@ -30,14 +30,31 @@ def trained(tmp_path_factory):
 def pytest_configure(config):
     config.addinivalue_line("markers", "notebook_run(stem): the test reads that notebook's graded runs "
                                        "(the notebook_runs fixture)")
+    config.addinivalue_line("markers", "last: runs after every other test")
 
 
 def pytest_collection_modifyitems(items):
     """The tests that read notebook runs go last (browser tests before them): the runs, started with the
     session, go on meanwhile on the core the other tests leave free."""
     def rank(item):
+        if item.get_closest_marker("last"):
+            return 3
         return 1 if item.path.name == "test_browser.py" else 2 if item.get_closest_marker("notebook_run") else 0
     items.sort(key=rank)  # stable: the order within each group is kept
+
+
+# modules whose tests use both cores (a browser, process pools, Ray, subprocesses): no notebook run starts
+# in the background meanwhile
+BUSY_MODULES = {"test_browser.py", "test_studies.py"}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _pause_notebook_runs(request, notebook_runs):
+    if request.path.name in BUSY_MODULES:
+        with notebook_runs.paused_while():
+            yield
+    else:
+        yield
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -50,3 +67,15 @@ def notebook_runs(request, tmp_path_factory):
     runs = NotebookRuns(stems, tmp_path_factory.mktemp("notebooks"))
     yield runs
     runs.close()
+
+
+def data_files():
+    """{path: (size, mtime)} of every file under data/ (the committed tables and checkpoints)."""
+    root = Path(__file__).resolve().parent.parent / "data"
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def data_at_start():
+    """data/ as the session found it (tests/test_data_untouched.py compares it at the end)."""
+    return data_files()

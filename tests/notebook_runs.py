@@ -8,11 +8,12 @@
   code 0 when every exercise passed).
 
 Each run is the command (with the grade options a test needs) in one of two worker processes, so runs
-go on in the background while other tests run: the session's
-`notebook_runs` fixture (tests/conftest.py) starts them at the beginning, in the order the tests will
-ask for them, one at a time while the tests use the other core, two at a time while a test waits for
-one. Notebook 03's committed run keeps its rerun viewers inline, at the viewer asset JupyterLab gets by
-default (serve-local): the saved-notebook size test reads that run.
+go on in the background while other tests run: the session's `notebook_runs` fixture
+(tests/conftest.py) starts them at the beginning, in the order the tests will ask for them, one at a
+time while the tests use the other core (none while a module that uses both cores runs: BUSY_MODULES
+in conftest), two at a time while a test waits for one. Notebook 03's committed run keeps its rerun
+viewers inline, at the viewer asset JupyterLab gets by default (serve-local): the saved-notebook size
+test reads that run.
 """
 import contextlib
 import io
@@ -58,7 +59,7 @@ class NotebookRuns:
     def __init__(self, stems, root):
         self.root, self.order = Path(root), [(s, v) for s in stems for v in VARIANTS]
         self.done, self.started = {}, set()
-        self.running = self.waiting = 0
+        self.running = self.waiting = self.paused = 0
         self.cond = threading.Condition()
         self.closed = False
         self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"))
@@ -81,6 +82,18 @@ class NotebookRuns:
                 raise r
         return Runs(**runs)
 
+    @contextlib.contextmanager
+    def paused_while(self):
+        """No new run starts meanwhile (unless a test waits for one): for tests that use both cores."""
+        with self.cond:
+            self.paused += 1
+        try:
+            yield
+        finally:
+            with self.cond:
+                self.paused -= 1
+                self.cond.notify_all()
+
     def close(self):
         with self.cond:
             self.closed, self.order = True, []
@@ -90,7 +103,7 @@ class NotebookRuns:
     def _schedule(self):
         with self.cond:
             while not self.closed:
-                if self.order and self.running < (2 if self.waiting else 1):
+                if self.order and self.running < (2 if self.waiting else 0 if self.paused else 1):
                     key = self.order.pop(0)
                     self.started.add(key)
                     self.running += 1

@@ -1,5 +1,7 @@
 """Demonstration files, windows with Diffusion Policy's padding, the dataset and its normalizer."""
+import io
 import json
+import re
 
 import numpy as np
 import pytest
@@ -138,6 +140,49 @@ def test_a_file_of_the_wrong_format_is_a_clear_error(tmp_path):
         data.load_demos(tmp_path / "text.npz")
     with pytest.raises(FileNotFoundError, match="expected an existing demonstration file"):
         data.load_demos(tmp_path / "missing.npz")
+
+
+def broken_demo_files(tmp_path):
+    """{name: (a folder holding reach.npz broken that way, what the error says)}."""
+    demos = make_demos((200,))
+    demos.obs[:] = np.random.default_rng(0).normal(size=demos.obs.shape)  # incompressible: most of the file
+    blob = data.save_demos(demos, tmp_path / "good.npz").read_bytes()
+    middle = len(blob) // 2
+    no_obs = io.BytesIO()
+    with np.load(tmp_path / "good.npz") as f:
+        np.savez(no_obs, **{k: f[k] for k in f.files if k != "obs"})
+    flipped = blob[:middle] + bytes(b ^ 0xFF for b in blob[middle:middle + 8]) + blob[middle + 8:]
+    damaged = r"got an unreadable file \(.+\), expected a 'fdp_lite.demos' \.npz file: it may be truncated or corrupted"
+    not_zip = r"got an unreadable file \(not a zip/npz archive\), expected a 'fdp_lite.demos' \.npz file"
+    missing = r"got keys \[.*\], expected a 'fdp_lite.demos' file with .* \(missing obs\)"
+    cases = {"bad_crc": (flipped, damaged), "truncated": (blob[:middle], damaged),
+             "random_bytes": (np.random.default_rng(0).bytes(1000), not_zip), "no_obs": (no_obs.getvalue(), missing)}
+    folders = {}
+    for name, (content, message) in cases.items():
+        path = tmp_path / name / "reach.npz"
+        path.parent.mkdir()
+        path.write_bytes(content)
+        folders[name] = (path.parent, rf"demonstration file {re.escape(str(path))}: {message}")
+    return folders
+
+
+def test_a_damaged_demo_file_is_a_clear_error_naming_the_file(tmp_path):
+    for name, (folder, message) in broken_demo_files(tmp_path).items():
+        with pytest.raises(ValueError, match=rf"^{message}.*collect it again with `python -m fdp_lite collect ") as e:
+            data.load_demos(folder / "reach.npz")
+        assert "\n" not in str(e.value) and "allow_pickle" not in str(e.value), name
+    with pytest.raises(ValueError, match=r"Bad CRC-32 for file 'obs\.npy'"):  # the byte flip lands in obs
+        data.load_demos(tmp_path / "bad_crc" / "reach.npz")
+
+
+def test_a_damaged_demo_file_is_a_one_line_usage_error(tmp_path, capsys):
+    for name, (folder, message) in broken_demo_files(tmp_path).items():
+        with pytest.raises(SystemExit) as e:
+            main(["train", "--tasks", "reach", "--policy", "dp", "--budget", "fast", "--demos", str(folder),
+                  "--out", str(tmp_path / "p.pt")])
+        assert e.value.code == 2, name
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert re.search(rf"^python -m fdp_lite: error: {message}", last), last
 
 
 def test_episodes_0_is_a_usage_error(tmp_path, capsys):

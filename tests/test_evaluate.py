@@ -176,13 +176,19 @@ def test_checkpoint_of_the_wrong_size_is_a_clear_error(tmp_path, capsys):
 def test_bad_eval_arguments_are_usage_errors(tmp_path, capsys):
     for argv, message in ((["--checkpoint", "expert", "--tasks", "reach", "--episodes", "0"], "--episodes: got 0"),
                           (["--checkpoint", "expert", "--tasks", "reach,nope"], "task: got 'nope', expected an arm"),
-                          (["--checkpoint", str(tmp_path / "none.pt"), "--tasks", "reach"], "--checkpoint: got")):
+                          (["--checkpoint", str(tmp_path / "none.pt"), "--tasks", "reach"], "--checkpoint: got"),
+                          (["--checkpoint", "expert", "--tasks", "reach", "--episodes", "100000000"],
+                           "--episodes: got 100000000, expected at most 1000"),
+                          (["--checkpoint", "expert", "--tasks", "reach,door-open", "--episodes", "1"],  # before reach
+                           "tasks of the arm and MetaWorld suites, expected tasks of one suite")):
         with pytest.raises(SystemExit) as e:
             main(["eval", *argv])
         assert e.value.code == 2
         assert message in capsys.readouterr().err
     with pytest.raises(ValueError, match="agent: got 'random'"):
         ev.evaluate("random", "reach", episodes=1, seed=0, progress=False)
+    with pytest.raises(ValueError, match="episodes: got 1001, expected an integer from 1 to 1000"):
+        ev.evaluate("expert", "reach", episodes=1001, seed=0, progress=False)
 
 
 def test_truncated_checkpoint_is_a_usage_error_naming_the_file(tmp_path, capsys):
@@ -194,3 +200,10 @@ def test_truncated_checkpoint_is_a_usage_error_naming_the_file(tmp_path, capsys)
     err = capsys.readouterr().err
     assert e.value.code == 2 and f"checkpoint {path}" in err and "truncated or corrupted" in err
     assert "Traceback" not in err
+
+
+def test_building_many_environments_shows_a_bar(monkeypatch, capsys):
+    monkeypatch.setattr(ev, "_POOL", {})
+    assert len(ev.env_pool("reach", 21, progress=True)) == 21
+    assert "build reach environments" in capsys.readouterr().err
+    assert len(ev.env_pool("reach", 21, progress=True)) == 21 and not capsys.readouterr().err  # built once

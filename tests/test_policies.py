@@ -1,7 +1,10 @@
 """Denoisers, the four policies, the training loop and checkpoints: real properties, bad input."""
+import re
+
 import pytest
 import torch
 
+from fdp_lite.__main__ import main
 from fdp_lite.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
 from fdp_lite.nets import ConditionalUnet1D, FiLMResMLP, stack_members, take_member
 from fdp_lite.policies import PolicyConfig, Router, make_policy, match_params
@@ -323,6 +326,43 @@ def test_truncated_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match=r"checkpoint .*p\.pt: got a file torch cannot read .* truncated or corrupted"):
         load_checkpoint(path)
     assert not list(tmp_path.glob(".*.tmp"))  # the atomic write left no temporary file
+
+
+def broken_checkpoints(tmp_path, obs_dim=5, action_dim=3):
+    """{name: (path, what the error says)}: a file of each way a checkpoint can be broken."""
+    path = save_checkpoint(tmp_path / "p.pt", make_policy("dp", CFG.replace(obs_dim=obs_dim, action_dim=action_dim)))
+    ckpt = torch.load(path, weights_only=True)
+    files = {"mismatch": ({**ckpt, "config": {**ckpt["config"], "width": 64}},
+                          r"the weights do not match the config \(denoiser\.inp\.weight: got shape \(1, \d+, 32\), "
+                          r"expected shape \(1, \d+, 64\) from the config\); train it again"),
+             "no_state_dict": ({k: v for k, v in ckpt.items() if k != "state_dict"},
+                               r"got no 'state_dict', expected an fdp_lite checkpoint with kind, config, state_dict"),
+             # ~64 TB of weights: refused from the shapes alone (allocating them would fail with a RuntimeError)
+             "huge": ({**ckpt, "config": {**ckpt["config"], "width": 2_000_000}},
+                      r"the weights do not match the config \(.*expected shape \(1, \d+, 2000000\)"),
+             "bad_config": ({**ckpt, "config": {**ckpt["config"], "depth": 0}},
+                            r"got an invalid config \(depth: got 0, expected")}
+    for name, (blob, _) in files.items():
+        torch.save(blob, tmp_path / f"{name}.pt")
+    (tmp_path / "folder.pt").mkdir()
+    return {**{name: (tmp_path / f"{name}.pt", message) for name, (_, message) in files.items()},
+            "folder": (tmp_path / "folder.pt", r"got a folder, expected a checkpoint file")}
+
+
+def test_broken_checkpoints_are_clear_errors_naming_the_file(tmp_path):
+    for name, (path, message) in broken_checkpoints(tmp_path).items():
+        with pytest.raises(ValueError, match=rf"^checkpoint {re.escape(str(path))}: {message}") as e:
+            load_checkpoint(path)
+        assert "\n" not in str(e.value), name
+
+
+def test_broken_checkpoints_are_one_line_usage_errors(tmp_path, capsys):
+    for name, (path, message) in broken_checkpoints(tmp_path, obs_dim=55, action_dim=7).items():
+        with pytest.raises(SystemExit) as e:
+            main(["eval", "--checkpoint", str(path), "--tasks", "reach", "--episodes", "1"])
+        assert e.value.code == 2, name
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert re.search(rf"^python -m fdp_lite: error: checkpoint {re.escape(str(path))}: {message}", last), last
 
 
 def test_mish_equals_torch_mish():

@@ -2,20 +2,23 @@
 redoing work, its checkpoints where the table says, and the same results on the local and the Ray
 executor."""
 import dataclasses
+import glob
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from fdp_lite import studies
 from fdp_lite.__main__ import main
 from fdp_lite.envs import suite
-from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe, runner
-from fdp_lite.studies.table import ResultsTable
+from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe, runner, train_modes
+from fdp_lite.studies.table import ResultsError, ResultsTable
 
 TIMINGS = {"train_seconds", "eval_seconds", "checkpoint", "train_seconds_mean", "train_seconds_max"}
 TWO_TASKS = {"reach": "pretrain", "stack": "pretrain"}  # the arm suite's cheapest pretraining tasks
@@ -190,7 +193,10 @@ def test_a_results_table_keeps_its_wall_time_and_places_checkpoints(tmp_path, mo
     first = table.write()["wall_seconds"]
     again = ResultsTable(tmp_path / "data" / "results" / "x.json", "arm-multitask", "fast")
     assert again.old["wall_seconds"] == first and again._seconds_before == first
-    assert ResultsTable(again.path, "arm-multitask", "course").old == {}  # another budget: not resumed
+    with pytest.raises(ResultsError, match=r"holds the arm-multitask table at budget fast, not arm-multitask at "
+                                           r"budget course"):  # another budget: neither resumed nor overwritten
+        ResultsTable(again.path, "arm-multitask", "course").old
+    assert ResultsTable(again.path, "arm-multitask", "course", overwrite=True).old == {}
     assert again.checkpoint("a.pt", keep=True) == tmp_path / "data" / "checkpoints" / "arm_multitask" / "a.pt"
     assert again.checkpoint("a.pt") == tmp_path / "build" / "checkpoints" / "arm_multitask" / "a.pt"
     elsewhere = ResultsTable(tmp_path / "mine" / "x.json", "arm-multitask", "fast")
@@ -212,3 +218,175 @@ def test_every_experiment_has_a_study_and_bad_names_are_refused():
         studies.study("arm-everything")
     with pytest.raises(ValueError, match=r"executor: got 'dask', expected one of local, ray"):
         runner.run_jobs({"a": None}, print, executor="dask")
+
+
+# ------------------------------------------------------------------ nothing lost (issue 22)
+
+def _children(pid):
+    """The pids of the live processes whose parent is `pid` (Linux /proc)."""
+    found = []
+    for stat in glob.glob("/proc/[0-9]*/stat"):
+        try:
+            fields = open(stat).read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(stat.split("/")[2]))
+    return found
+
+
+def _alive(pid):
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except OSError:
+        return False
+    return fields[0] != "Z"
+
+
+def _start_reproduce(out, tmp_path, seeds=2):
+    """`reproduce arm-multitask --budget fast` on two arm tasks, four policies, two jobs at once, in a
+    session of its own (a terminal's Ctrl-C reaches the whole group)."""
+    code = ("import dataclasses, sys; from fdp_lite.envs import suite; from fdp_lite.studies import multitask as m; "
+            f"m.get_suite = lambda name: dataclasses.replace(suite(name), tasks={TWO_TASKS!r}); "
+            "from fdp_lite.cli import main; "
+            f"sys.exit(main(['reproduce', 'arm-multitask', '--budget', 'fast', '--seeds', '{seeds}', '--out', "
+            f"{str(out)!r}]))")
+    env = {**os.environ, "FDP_BUILD_DIR": str(tmp_path / "build")}
+    with open(tmp_path / "stdout", "w") as stdout, open(tmp_path / "stderr", "w") as stderr:  # no pipe to fill
+        return subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True, stdout=stdout,
+                                stderr=stderr)
+
+
+def _wait_for(condition, seconds):
+    deadline = time.time() + seconds
+    while time.time() < deadline and not condition():
+        time.sleep(0.2)
+    return condition()
+
+
+def _rows(out):
+    try:
+        return [r for p in json.loads(out.read_text())["policies"].values() for r in p["per_seed"]]
+    except (OSError, ValueError, KeyError):
+        return []
+
+
+def test_ctrl_c_stops_at_once_keeps_what_finished_and_says_how_to_resume(tmp_path):
+    out = tmp_path / "mt.json"
+    proc = _start_reproduce(out, tmp_path)
+    try:
+        assert _wait_for(lambda: _rows(out), 240), "no job finished"
+        workers = _children(proc.pid)
+        rows_before = (tmp_path / "stderr").read_text().count("\n")
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+        t = time.time()
+        proc.wait(timeout=30)
+        took = time.time() - t
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    stderr = "\n".join((tmp_path / "stderr").read_text().splitlines()[rows_before:])  # what came after Ctrl-C
+    assert proc.returncode == 130 and took < 10, (proc.returncode, took, stderr[-2000:])
+    assert "Traceback" not in stderr, stderr[-3000:]
+    kept = _rows(out)
+    assert kept and f"{len(kept)} of the 8 jobs of this run finished and are kept in {out}" in stderr, stderr
+    assert [line for line in stderr.splitlines() if line.strip() and "\r" not in line] == [
+        stderr.strip().splitlines()[-1]], stderr  # one line (and bars cut short): no warnings from the workers
+    assert "resume with: python -m fdp_lite reproduce arm-multitask --budget fast --seeds 2" in stderr
+    assert _wait_for(lambda: not any(_alive(w) for w in workers), 10), "pool workers outlived the interrupt"
+
+
+def test_pool_workers_die_with_a_killed_parent(tmp_path):
+    out = tmp_path / "mt.json"
+    proc = _start_reproduce(out, tmp_path, seeds=1)
+    try:
+        assert _wait_for(lambda: len(_children(proc.pid)) >= 2, 120), "the pool's workers did not start"
+        time.sleep(1.0)  # past their initializer
+        workers = _children(proc.pid)
+        os.kill(proc.pid, signal.SIGKILL)  # the parent alone
+        proc.wait()
+        assert _wait_for(lambda: not any(_alive(w) for w in workers), 10), (
+            "workers outlived their parent: " + "; ".join(open(f"/proc/{w}/cmdline").read().replace("\0", " ")[:150]
+                                                          for w in workers if _alive(w)))
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+
+
+def _table(path, **fields):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"experiment_id": "arm-multitask", "budget": "fast", **fields}))
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("case, fields, message", [
+    ("budget", {"budget": "course"}, r"holds the arm-multitask table at budget course, not arm-multitask at budget f"),
+    ("experiment", {"experiment_id": "arm-recipe"}, r"holds the arm-recipe table at budget fast, not arm-multitask"),
+    ("settings", {"tasks": ["reach"]}, r"made with other settings than this run's \(tasks: \[\"reach\"\] there, "),
+])
+def test_a_table_of_other_results_is_refused_before_any_work(tmp_path, monkeypatch, capsys, case, fields, message):
+    planned = []
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.append(jobs))
+    out = tmp_path / "results" / "mt.json"
+    before = _table(out, **fields)
+    with pytest.raises(SystemExit) as err:
+        main(["reproduce", "arm-multitask", "--budget", "fast", "--out", str(out)])
+    printed = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.value.code == 2 and re.search(message, printed), printed
+    assert str(out) in printed and "--out" in printed and "--overwrite" in printed
+    assert out.read_bytes() == before and not planned
+    main(["reproduce", "arm-multitask", "--budget", "fast", "--out", str(out), "--overwrite"])  # said so: a new table
+    assert planned and json.loads(out.read_text())["budget"] == "fast"
+
+
+def test_a_table_cut_short_is_refused_not_recomputed(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(runner, "run_jobs", lambda *a, **k: pytest.fail("no job may run"))
+    out = tmp_path / "mt.json"
+    out.write_bytes(Path("data/results/arm_multitask.json").read_bytes()[:4000])
+    with pytest.raises(SystemExit):
+        main(["reproduce", "arm-multitask", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert f"--out {out}: does not parse as JSON (" in err and "cut short?" in err and "--overwrite" in err
+    assert len(out.read_bytes()) == 4000
+
+
+def test_a_truncated_pretrained_table_names_the_file_and_the_flag(tmp_path, capsys):
+    bad = tmp_path / "mt.json"
+    bad.write_text('{"experiment_id": "arm-multitask", "policies": {')
+    with pytest.raises(SystemExit) as err:
+        main(["reproduce", "arm-adaptation", "--budget", "fast", "--pretrained", str(bad), "--out",
+              str(tmp_path / "a.json")])
+    assert err.value.code == 2 and f"--pretrained {bad}: does not parse as JSON" in capsys.readouterr().err
+
+
+def test_other_budgets_write_under_build_and_course_tables_under_data(tmp_path, monkeypatch):
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    written = []
+    monkeypatch.setattr(studies, "reproduce", lambda experiment, **o: written.append(o["out"]) or {"policies": {}})
+    monkeypatch.setattr(multitask, "lines", lambda table: [])
+    main(["reproduce", "arm-multitask", "--budget", "fast"])
+    main(["reproduce", "arm-multitask", "--budget", "full"])
+    main(["reproduce", "arm-multitask"])
+    assert written == [None, None, "data/results/arm_multitask.json"]  # None: build/results/<experiment>.json
+    assert ResultsTable(None, "arm-multitask", "fast").path == tmp_path / "build" / "results" / "arm_multitask.json"
+
+
+def test_every_committed_table_is_resumed_by_this_code(tmp_path, monkeypatch):
+    """Each committed table, copied, is taken up by its own command at its budget (its settings are this
+    code's), with no job to run where its checkpoints are at hand."""
+    import shutil
+
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: None)
+    for path in sorted(Path("data/results").glob("*.json")):
+        table = json.loads(path.read_text())
+        copy = tmp_path / path.stem / "results" / path.name
+        copy.parent.mkdir(parents=True)
+        shutil.copy(path, copy)
+        options = {"budget": table["budget"], "out": copy, "progress": False}
+        if "seeds_requested" in table:
+            options["seeds"] = table["seeds_requested"]
+        steps = table.get("steps")
+        if table["experiment_id"] == "arm-train-modes" and table["modes"][-1] != train_modes.auto_mode(steps):
+            with pytest.raises(ResultsError, match=r"made with other settings than this run's \(modes: "):
+                studies.reproduce(table["experiment_id"], **options)  # a machine with other modes: its own table
+            continue
+        studies.reproduce(table["experiment_id"], **options)

@@ -7,6 +7,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..envs import resolve
+from ..paths import check_writable
 from .demos import Demos, save_demos
 
 
@@ -49,6 +50,8 @@ def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0, max
             raise ValueError(f"{name}: got {value!r}, expected an integer >= {low}")
     if out is not None and Path(out).suffix != ".npz":
         raise ValueError(f"out: got {str(out)!r}, expected a path ending in .npz")
+    if out is not None:
+        check_writable(out, "out")  # before the episodes, not after
     max_tries = (2 * episodes if max_tries is None else max_tries) if suite.collect_until else episodes
     start = time.perf_counter()
     env = suite.make_env(task, seed=seed)

@@ -199,34 +199,45 @@ def save_demos(demos, path):
 
 
 def load_demos(path):
-    """The Demos stored at `path`; a file of another format or version is a ValueError saying so."""
+    """The Demos stored at `path`; a file of another format or version, or a damaged one, is a
+    ValueError naming the file and saying what is wrong."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"path: got {str(path)!r}, expected an existing demonstration file (.npz)")
+    again = f"collect it again with `python -m fdp_lite collect --task TASK --episodes N --out {path}`"
+    with open(path, "rb") as file:
+        is_zip = file.read(4) == b"PK\x03\x04"
+    if not is_zip:  # np.load would try it as a pickle and advise loading it unsafely
+        raise ValueError(f"demonstration file {path}: got an unreadable file (not a zip/npz archive), expected a "
+                         f"{FORMAT!r} .npz file: {again}")
     try:
-        f = np.load(path, allow_pickle=False)
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = dict(npz)  # every array read now: a damaged one (bad CRC, cut short) fails here
     except Exception as e:
-        raise ValueError(f"demonstration file {path}: got an unreadable file ({type(e).__name__}: {e}), "
-                         f"expected a {FORMAT!r} .npz file") from e
-    if not hasattr(f, "files"):
-        raise ValueError(f"demonstration file {path}: got a single array, expected a {FORMAT!r} .npz archive")
-    with f:
-        missing = [k for k in REQUIRED if k not in f.files]
-        if "format" in f.files and str(f["format"]) != FORMAT:
-            raise ValueError(f"demonstration file {path}: got format {str(f['format'])!r}, expected {FORMAT!r}")
-        if missing:
-            raise ValueError(f"demonstration file {path}: got keys {sorted(f.files)}, expected a {FORMAT!r} "
-                             f"file with {', '.join(REQUIRED)} (missing {', '.join(missing)})")
-        version = int(f["format_version"])
-        if version != FORMAT_VERSION:
-            raise ValueError(f"demonstration file {path}: got format_version {version}, expected {FORMAT_VERSION}")
-        try:
-            meta = json.loads(str(f["metadata"]))
-        except json.JSONDecodeError as e:
-            raise ValueError(f"demonstration file {path}: got metadata that is not JSON, expected a JSON object") from e
-        return Demos(obs=f["obs"], action=f["action"], episode_ends=f["episode_ends"], tasks=f["task"],
-                     modes=f["mode"], seeds=f["seed"], ee_pos=f["ee_pos"] if "ee_pos" in f.files else None,
-                     ee_action=f["ee_action"] if "ee_action" in f.files else None, metadata=meta, path=str(path))
+        raise ValueError(f"demonstration file {path}: got an unreadable file ({_first_line(e)}), expected a "
+                         f"{FORMAT!r} .npz file: it may be truncated or corrupted; {again}") from None
+    missing = [k for k in REQUIRED if k not in arrays]
+    if "format" in arrays and str(arrays["format"]) != FORMAT:
+        raise ValueError(f"demonstration file {path}: got format {str(arrays['format'])!r}, expected {FORMAT!r}")
+    if missing:
+        raise ValueError(f"demonstration file {path}: got keys {sorted(arrays)}, expected a {FORMAT!r} file with "
+                         f"{', '.join(REQUIRED)} (missing {', '.join(missing)}): {again}")
+    version = int(arrays["format_version"])
+    if version != FORMAT_VERSION:
+        raise ValueError(f"demonstration file {path}: got format_version {version}, expected {FORMAT_VERSION}")
+    try:
+        meta = json.loads(str(arrays["metadata"]))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"demonstration file {path}: got metadata that is not JSON, expected a JSON object") from e
+    return Demos(obs=arrays["obs"], action=arrays["action"], episode_ends=arrays["episode_ends"],
+                 tasks=arrays["task"], modes=arrays["mode"], seeds=arrays["seed"], ee_pos=arrays.get("ee_pos"),
+                 ee_action=arrays.get("ee_action"), metadata=meta, path=str(path))
+
+
+def _first_line(e):
+    """An exception as one short line: its type and its message's first line."""
+    lines = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {lines[0]}" if lines else type(e).__name__
 
 
 def as_demos(demos):

@@ -23,10 +23,10 @@ FAST = dict(settings=[dict(steps=10, lr=1e-4), dict(steps=10, lr=1e-3)], demos=3
 
 
 def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True, command=None,
-              executor="local", address=None):
+              executor="local", address=None, overwrite=False):
     suite = get_suite(suite)
     experiment = f"{suite.name}-adapt-tuning"
-    table = ResultsTable(out, experiment, budget)
+    table = ResultsTable(out, experiment, budget, overwrite)
     pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
     study = {**STUDY, **(FAST if budget == "fast" else {})}
     new_tasks, old_tasks = tuple(suite.task_names("adapt")), tuple(suite.task_names("pretrain"))

@@ -22,12 +22,12 @@ KINDS = {"full": ("dp", "sdp", "mode", "fdp"), "router": ("sdp", "mode", "fdp"),
 
 
 def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True,
-              command=None, executor="local", address=None):
+              command=None, executor="local", address=None, overwrite=False):
     suite = get_suite(suite)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 1")
     experiment = f"{suite.name}-adaptation"
-    table = ResultsTable(out, experiment, budget)
+    table = ResultsTable(out, experiment, budget, overwrite)
     pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
     study = suite.adaptation[budget]
     settings = suite.adapt_budget[budget]

@@ -16,7 +16,7 @@ from ..pipeline import EVAL_SEED, POLICY
 from ..policies import PolicyConfig, make_policy, match_params
 from ..settings import split_change
 from .jobs import AloneJob, TrainJob
-from .table import ResultsTable, results_checkpoint, slug
+from .table import ResultsTable, matching_table, results_checkpoint, slug
 
 COMPONENTS = (2, 3, 4, 5, 6, 7)
 MULTITASK = "data/results/arm_multitask.json"
@@ -24,7 +24,7 @@ KEEP = ("K=2", "K=3", "K=5")  # committed checkpoints (notebook 08's similarity 
 
 
 def reproduce(budget="course", out=None, pretrained=None, jobs_at_once=2, progress=True, command=None,
-              executor="local", address=None):
+              executor="local", address=None, overwrite=False):
     """FDP with K = 2..7 at equal steps and at matched parameters; each K = 4 component alone."""
     suite = get_suite("arm")
     sizes = dict(obs_dim=suite.obs_dim, action_dim=suite.action_spaces["joint"])  # the windows: PolicyConfig defaults
@@ -40,19 +40,19 @@ def reproduce(budget="course", out=None, pretrained=None, jobs_at_once=2, progre
             rows[f"K={k}, matched parameters"] = ("fdp", {"components": k, "width": width})
     multitask = Path(pretrained) if pretrained else REPO / MULTITASK
     return run_rows("arm-components", rows, budget, out, multitask, jobs_at_once, progress, command, executor,
-                    address, keep=KEEP, alone=results_checkpoint(multitask, "fdp", 0))
+                    address, keep=KEEP, alone=results_checkpoint(multitask, "fdp", 0), overwrite=overwrite)
 
 
 def run_rows(experiment, rows, budget, out, multitask, jobs_at_once, progress, command, executor, address, keep=(),
-             alone=None):
+             alone=None, overwrite=False):
     """Train and score each row ({name: (kind, change)}; change None: the multitask table's seed-0
     entry of that kind), resumably; `alone`: an FDP checkpoint whose components are also scored one
     by one (the table's `component_alone`)."""
     suite = get_suite("arm")
-    table = ResultsTable(out, experiment, budget)
+    table = ResultsTable(out, experiment, budget, overwrite)
     episodes = suite.eval_episodes(budget)
     multitask = Path(multitask) if multitask else REPO / MULTITASK
-    mt = ResultsTable(multitask, "arm-multitask", budget).old
+    mt = matching_table(multitask, "arm-multitask", budget)
     data = table.header(command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --out "
                                            f"{table.path}",
                         budget_settings=suite.budget[budget], policy_settings=POLICY, recipe=suite.recipe.to_dict(),

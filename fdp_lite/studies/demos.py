@@ -9,9 +9,10 @@ KINDS = ("fdp", "dp")
 
 
 def reproduce(budget="course", out=None, pretrained=None, jobs_at_once=2, progress=True, command=None,
-              executor="local", address=None):
+              executor="local", address=None, overwrite=False):
     own = get_suite("arm").budget[budget]["demos"]
     rows = {f"{kind}, {n} demos": (kind, None if n == own else {"demos": n})
             for kind in KINDS for n in DEMO_COUNTS + (own,)}
-    return run_rows("arm-demos", rows, budget, out, pretrained, jobs_at_once, progress, command, executor, address)
+    return run_rows("arm-demos", rows, budget, out, pretrained, jobs_at_once, progress, command, executor, address,
+                    overwrite=overwrite)
 

@@ -17,11 +17,11 @@ POLICIES = ("dp", "fdp", "sdp", "mode")
 
 
 def reproduce(budget="course", seeds=3, out=None, suite="arm", policies=POLICIES, jobs_at_once=2, progress=True,
-              command=None, executor="local", address=None):
+              command=None, executor="local", address=None, overwrite=False):
     suite = get_suite(suite)
     settings = suite.train_settings(budget)
     experiment = f"{suite.name}-multitask"
-    table = ResultsTable(out, experiment, budget)
+    table = ResultsTable(out, experiment, budget, overwrite)
     old = table.old.get("policies", {})
     episodes = suite.eval_episodes(budget)
     data = table.header(

@@ -60,11 +60,11 @@ FAST = dict(demos=3, steps=20)  # the fast budget's rows: the same study, tiny
 
 
 def reproduce(budget="course", out=None, suite="arm", jobs_at_once=2, progress=True, command=None,
-              executor="local", address=None):
+              executor="local", address=None, overwrite=False):
     suite = get_suite(suite)
     study = STUDIES[suite.name]
     experiment = f"{suite.name}-recipe"
-    table = ResultsTable(out, experiment, budget)
+    table = ResultsTable(out, experiment, budget, overwrite)
     old = table.old.get("rows", {})
     episodes = study["episodes"] if budget != "fast" else 2
     scale = FAST if budget == "fast" else {}

@@ -5,8 +5,18 @@ torch thread each; one job, or one at a time, runs in this process, no pool), or
 The demonstrations every job needs are collected first (in parallel, one task per process), so
 no two jobs collect the same file. Each result reaches `on_result(key, result)` in this process as
 its job finishes, in the order they finish; the caller records it and writes its table.
+
+Ctrl-C (KeyboardInterrupt) stops at once: the queued jobs are cancelled and the running ones killed
+(the pool's workers ignore SIGINT, so only this process decides), and the interrupt goes up to the
+caller, which has recorded every job that finished. The workers die with this process even when it is
+killed (Linux: PR_SET_PDEATHSIG).
 """
+import ctypes
 import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -23,6 +33,23 @@ def _collect(needed):
     torch.set_num_threads(1)
     demo_paths([task], episodes, progress=False, settle=settle)
     return task, episodes
+
+
+def _worker_init(parent):
+    """A pool worker: Ctrl-C is the parent's to handle, and the worker goes when the parent (pid
+    `parent`) goes: killed by the kernel when it dies from now on, and gone at once if it died while
+    this worker was starting. Its progress bars lock with a thread lock: tqdm's default, a
+    process-shared semaphore, would be left behind (and warned about at exit) by a worker killed
+    mid-job."""
+    from tqdm.std import tqdm
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tqdm.set_lock(threading.RLock())
+    if sys.platform.startswith("linux"):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 def run_jobs(jobs, on_result, jobs_at_once=2, progress=True, executor="local", address=None):
@@ -47,12 +74,20 @@ def run_jobs(jobs, on_result, jobs_at_once=2, progress=True, executor="local", a
         for key, job in jobs.items():
             done(key, run_job(job))
         return
-    with ProcessPoolExecutor(max_workers=min(jobs_at_once, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(jobs_at_once, len(jobs)), mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
+    try:
         for collected in pool.map(_collect, missing):
             _report_collected(collected, progress)
         futures = {pool.submit(run_job, job): key for key, job in jobs.items()}
         for f in as_completed(futures):
             done(futures[f], f.result())
+    except BaseException:  # Ctrl-C, or a job's error: nothing more to wait for
+        for process in list((pool._processes or {}).values()):  # no public way to stop running jobs (3.11)
+            process.kill()
+        pool.shutdown(cancel_futures=True)  # quick now: its manager finds the workers gone and cleans up
+        raise
+    pool.shutdown()
 
 
 def _run_ray(jobs, missing, done, jobs_at_once, progress, address):

@@ -1,5 +1,7 @@
 """One results table per study run: `ResultsTable` resumes it, writes it atomically after every job,
-keeps its wall time across resumed runs, and says where its checkpoints go."""
+keeps its wall time across resumed runs, and says where its checkpoints go. It never overwrites
+results it did not make: a file at its path that does not parse, or holds another experiment, budget
+or settings, stops the run with a `ResultsError` (unless told to overwrite)."""
 import functools
 import json
 import os
@@ -10,8 +12,41 @@ from pathlib import Path
 import numpy as np
 
 from ..budget import check as check_budget
-from ..paths import REPO, build_dir, write_json_atomic
+from ..paths import REPO, build_dir, check_writable, write_json_atomic
 from ..stats import wilson_interval
+
+# what to do about a results file a run will not resume (the command's flags)
+CHOOSE = "it is left as it is: choose another path with --out, or pass --overwrite to start a new table there"
+# the header fields that say how a table's results were made: a run resumes a table only when these agree
+SETTINGS = ("budget_settings", "policy_settings", "recipe", "tasks", "settings", "new_tasks", "old_tasks", "batch",
+            "demos_per_task", "policy", "base", "steps", "mode", "modes", "seed", "pretrained_results")
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a study: the message says what was kept and the command that resumes."""
+
+
+class ResultsError(ValueError):
+    """A results file a run will not read, resume or overwrite (the message names it and what to do)."""
+
+
+def read_table(path, flag="--out"):
+    """The results table at `path` ({} when there is none); a ResultsError naming the file (as the
+    value of `flag`) when it does not parse or is not a results table."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return {}
+    except IsADirectoryError:
+        raise ResultsError(f"{flag} {path}: a folder, expected a results JSON file") from None
+    try:
+        table = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ResultsError(f"{flag} {path}: does not parse as JSON ({e}: cut short?)") from None
+    if not isinstance(table, dict) or "experiment_id" not in table:
+        raise ResultsError(f"{flag} {path}: not a results table (no experiment_id)")
+    return table
 
 
 class ResultsTable:
@@ -27,9 +62,10 @@ class ResultsTable:
     anywhere else, every checkpoint goes beside the table.
     """
 
-    def __init__(self, out, experiment, budget):
-        """`out`: the table's path (None: build/results/<experiment, dashes as underscores>.json)."""
-        self.experiment, self.budget = experiment, check_budget(budget)
+    def __init__(self, out, experiment, budget, overwrite=False):
+        """`out`: the table's path (None: build/results/<experiment, dashes as underscores>.json);
+        `overwrite`: start a new table there whatever the file at the path holds."""
+        self.experiment, self.budget, self.overwrite = experiment, check_budget(budget), overwrite
         self.path = Path(out) if out else build_dir("results") / f"{self.folder}.json"
         self.data = {}
         self._start = time.perf_counter()
@@ -45,17 +81,27 @@ class ResultsTable:
         return self.old.get("wall_seconds", 0.0)
 
     def _load(self):
+        check_writable(self.path, "--out")  # a run's first look at its table: before any job
+        if self.overwrite:
+            return {}
         try:
-            table = json.loads(self.path.read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
-            return {}
-        if table.get("experiment_id") != self.experiment or table.get("budget") != self.budget:
-            return {}
+            table = read_table(self.path)
+        except ResultsError as e:
+            raise ResultsError(f"{e}; {CHOOSE}") from None
+        if table and (table["experiment_id"], table.get("budget")) != (self.experiment, self.budget):
+            raise ResultsError(f"--out {self.path}: holds the {table['experiment_id']} table at budget "
+                               f"{table.get('budget')}, not {self.experiment} at budget {self.budget}; {CHOOSE}")
         return table
 
     def header(self, **fields):
-        """Start the table being written: the experiment, budget, these fields and the machine."""
+        """Start the table being written: the experiment, budget, these fields and the machine. A
+        table at the path made with other SETTINGS is a ResultsError."""
         self.data = {"experiment_id": self.experiment, **fields, "budget": self.budget, "machine": machine_info()}
+        as_saved = json.loads(json.dumps(fields))  # tuples as lists, as the file has them
+        differ = [k for k in SETTINGS if k in fields and k in self.old and self.old[k] != as_saved[k]]
+        if differ:
+            shown = "; ".join(f"{k}: {_short(self.old[k])} there, {_short(fields[k])} here" for k in differ)
+            raise ResultsError(f"--out {self.path}: made with other settings than this run's ({shown}); {CHOOSE}")
         return self.data
 
     def write(self):
@@ -70,15 +116,22 @@ class ResultsTable:
         from .runner import run_jobs
 
         summarize = summarize or (lambda data: None)
+        finished = []
 
         def on_result(key, result):
             record(key, result)
+            finished.append(key)
             summarize(self.data)
             self.write()
 
         summarize(self.data)
         self.write()
-        run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
+        try:
+            run_jobs(jobs, on_result, jobs_at_once, progress, executor, address)
+        except KeyboardInterrupt:
+            raise Interrupted(f"{len(finished)} of the {len(jobs)} jobs of this run finished and are kept in "
+                              f"{self.path} (with every row it had before); resume with: "
+                              f"{self.data.get('command', 'the same command')}") from None
         summarize(self.data)
         return self.write()
 
@@ -93,6 +146,18 @@ class ResultsTable:
         if keep:
             return self.path.parent.parent / "checkpoints" / self.folder / name
         return build_dir("checkpoints", self.folder) / name
+
+
+def _short(value, n=100):
+    text = json.dumps(value)
+    return text if len(text) <= n else text[:n] + "..."
+
+
+def matching_table(path, experiment, budget, flag="--pretrained"):
+    """The table at `path` when it is `experiment` at `budget` (a table a study reuses rows of), else
+    {}; a ResultsError naming the file and `flag` when it does not parse."""
+    table = read_table(path, flag)
+    return table if (table.get("experiment_id"), table.get("budget")) == (experiment, budget) else {}
 
 
 def machine_info():
@@ -119,7 +184,9 @@ def results_checkpoint(results_file, kind, seed=0):
     """The checkpoint of (kind, seed) of a multitask results file (either suite): the one its row
     names (a repository-relative path), else the one where the table keeps its checkpoints; None
     when neither exists."""
-    data = json.loads(Path(results_file).read_text())
+    data = read_table(results_file, "--pretrained")
+    if not data:
+        raise FileNotFoundError(f"--pretrained {results_file}: no such results table")
     table = ResultsTable(results_file, data.get("experiment_id", "arm-multitask"), data.get("budget", "course"))
     rows = [r for r in data["policies"].get(kind, {}).get("per_seed", []) if r["seed"] == seed]
     candidates = [REPO / r["checkpoint"] for r in rows[:1]] + [table.checkpoint(f"{kind}_s{seed}.pt", keep=True)]

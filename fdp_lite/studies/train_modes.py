@@ -20,9 +20,9 @@ KINDS = ("fdp", "dp")
 
 
 def reproduce(budget="course", out=None, jobs_at_once=2, progress=True, command=None, executor="local",
-              address=None):
+              address=None, overwrite=False):
     suite = get_suite("arm")
-    table = ResultsTable(out, "arm-train-modes", budget)
+    table = ResultsTable(out, "arm-train-modes", budget, overwrite)
     old = table.old.get("rows", {})
     episodes = EPISODES if budget != "fast" else 2
     settings = suite.train_settings(budget, **(FAST if budget == "fast" else {}))
