@@ -43,9 +43,9 @@ def pytest_collection_modifyitems(items):
     items.sort(key=rank)  # stable: the order within each group is kept
 
 
-# modules whose tests use both cores (a browser, process pools, Ray, subprocesses): no notebook run starts
+# modules whose tests use both cores and time what they see (a browser): no notebook run starts
 # in the background meanwhile
-BUSY_MODULES = {"test_browser.py", "test_studies.py"}
+BUSY_MODULES = {"test_browser.py"}
 
 
 @pytest.fixture(scope="module", autouse=True)
