@@ -11,7 +11,13 @@ Strategies (`STRATEGIES`), as in the paper's adaptation study:
   module: step embedding and observation features -> a block's scale and shift), so those are
   the encoder, together with the image encoder when the policy has one;
 - "new_module": after `upcycle`, the added component (FDP) or experts (SDP, MoDE) and the
-  router or gates; the original components and experts are not trained.
+  router or gates; the original components and experts are not trained;
+- "new_module_anchored" (FDP; beyond the paper): "new_module" plus a retention term on
+  observations of the old tasks (no old actions): λ · CE(w_pre(o), w(o)[:K]), the cross-entropy
+  from the pretrained router's weights to the adapted router's weights of the K old components
+  (`Anchored`). Trained on new-task data alone the router also moves weight to the new component on
+  old-task states, and the frozen old components no longer decide there: the old skills are lost.
+  The term holds the old routing where the old tasks' states are, and leaves the new tasks' free.
 
 `upcycle` of an FDP is function-preserving: the copy and its source split the source's weight in
 two (softmax: both logits lowered by log 2; raw weights: both halved), so before any training the
@@ -27,7 +33,8 @@ import torch
 from .nets import stack_members, take_member
 from .policies import FactorizedDiffusionPolicy, make_policy
 
-STRATEGIES = ("full", "router", "router_encoder", "new_module")
+STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_anchored")
+RETAINED = ("new_module_anchored",)  # the strategies that read old-task observations
 ROUTED = ("fdp", "sdp", "mode")  # the kinds with a router or gates
 
 
@@ -78,7 +85,10 @@ def trainable_parameters(policy, strategy):
     if kind not in ROUTED:
         raise ValueError(f"strategy: got {strategy!r} for a {kind!r} policy, expected 'full' (a {kind!r} policy has "
                          f"no router)")
-    if strategy == "new_module":
+    if strategy == "new_module_anchored" and kind != "fdp":
+        raise ValueError(f"strategy: got 'new_module_anchored' for a {kind!r} policy, expected an FDP policy (the "
+                         f"retention term holds FDP's router)")
+    if strategy.startswith("new_module"):
         if kind == "fdp" and policy.added is not None:
             return list(policy.added.parameters()) + list(policy.router.parameters())
         if kind != "fdp" and policy.config.added_experts:
@@ -97,6 +107,39 @@ def trainable_parameters(policy, strategy):
     if getattr(policy, "image_encoder", None) is not None:
         encoder += list(policy.image_encoder.parameters())
     return routing + encoder
+
+
+def retention_loss(weights, pretrained_weights):
+    """λ's term of "new_module_anchored": the mean cross-entropy −Σ_k w_pre,k log w_k from the pretrained
+    router's weights (B, K) to the adapted router's weights (B, K + added) restricted to the K old
+    components; it is smallest when the adapted router gives the old components the pretrained weights
+    and the added ones none."""
+    k = pretrained_weights.shape[-1]
+    return -(pretrained_weights * torch.log(weights[:, :k].clamp_min(1e-8))).sum(-1).mean()
+
+
+class Anchored(torch.nn.Module):
+    """What "new_module_anchored" trains: `policy`'s loss on a new-task batch, plus `weight` (λ) times
+    `retention_loss` on a batch of old-task observations (drawn from `old_obs` (N, To, Do) with the
+    training generator, the new batch's size), against the router weights of `pretrained` (frozen).
+    `fdp_lite.train.fit` trains it; `.policy` is the adapted policy."""
+
+    def __init__(self, policy, pretrained, old_obs, weight):
+        super().__init__()
+        if not math.isfinite(weight) or weight < 0:
+            raise ValueError(f"retention weight: got {weight!r}, expected a finite number >= 0")
+        if old_obs is None or len(old_obs) == 0:
+            raise ValueError("old_obs: got none, expected observations of the pretraining tasks (the retention term "
+                             "needs them)")
+        self.policy, self.weight = policy, float(weight)
+        self.old_obs = policy.check_obs(torch.as_tensor(old_obs, dtype=torch.float32), "old_obs")
+        with torch.no_grad():
+            self.register_buffer("old_weights", pretrained.weights(self.old_obs))  # computed once: it is frozen
+
+    def compute_loss(self, batch, generator=None):
+        loss = self.policy.compute_loss(batch, generator)
+        rows = torch.randint(0, len(self.old_obs), (batch["obs"].shape[0],), generator=generator)
+        return loss + self.weight * retention_loss(self.policy.weights(self.old_obs[rows]), self.old_weights[rows])
 
 
 @torch.no_grad()

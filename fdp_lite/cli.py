@@ -18,7 +18,8 @@ from .settings import MAX_EPISODES, TRAIN_MODES
 from .studies import EXPERIMENTS, RESULTS
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
-STRATEGIES = ("full", "router", "router_encoder", "new_module")  # fdp_lite.adapt.STRATEGIES (checked by a test)
+STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_anchored")  # fdp_lite.adapt.STRATEGIES
+# (checked by a test)
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------
@@ -133,6 +134,11 @@ def build_parser():
     p.add_argument("--tasks", type=task_list, default=None,
                    help="comma-separated task names (default: the suite's held-out split; arm: cube-blue,place-high)")
     p.add_argument("--demos", type=at_least(1), default=10, help="demonstrations per task")
+    p.add_argument("--old-demos", type=at_least(1), default=None,
+                   help="new_module_anchored: demonstrations per pretraining task whose observations (not actions) "
+                        "the retention term reads (default fdp_lite.pipeline.OLD_DEMOS)")
+    p.add_argument("--retention", type=float, default=None,
+                   help="new_module_anchored: the retention term's weight λ (default fdp_lite.pipeline.RETENTION)")
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seed", type=at_least(0), default=0)
     p.add_argument("--out", default=None,
@@ -385,7 +391,9 @@ def adapt_command(args):
     torch.set_num_threads(args.threads)
     s = check_suite(args.suite, args.tasks) if args.tasks else suite(args.suite)
     log = adapt_policy(args.checkpoint, args.strategy, args.tasks or s.task_names("adapt"), args.budget, args.seed,
-                       args.out, settings=s.adapt_settings(args.budget, args.demos, mode=args.train_mode))
+                       args.out, settings=s.adapt_settings(args.budget, args.demos, mode=args.train_mode),
+                       **{k: v for k, v in (("old_demos", args.old_demos), ("retention", args.retention))
+                          if v is not None})
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None
     keys = ("policy", "strategy", "tasks", "pretrain_tasks", "params", "trainable_params", "steps", "train_seconds",
             "train_mode", "checkpoint")

@@ -22,6 +22,9 @@ def check_writable(path, name="out", folder=False):
     where = path if folder else path.parent
     if not folder and path.is_dir():
         raise ValueError(f"{name}: got {str(path)!r}, a folder, expected a file path")
+    blocking = next((p for p in [where, *where.parents] if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise ValueError(f"{name}: cannot write to {str(where)!r} ({str(blocking)!r} is a file, expected a folder)")
     try:
         where.mkdir(parents=True, exist_ok=True)
         probe = where / f".write-probe.{os.getpid()}"

@@ -12,6 +12,7 @@ not the paper's, which keeps each baseline's original configuration). Demonstrat
 scripted experts (env seeds from 0), cached under build/demos/; evaluation uses other seeds.
 """
 import json
+import math
 import time
 import warnings
 from pathlib import Path
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .adapt import STRATEGIES, most_used, trainable_parameters, upcycle
+from .adapt import RETAINED, STRATEGIES, Anchored, most_used, trainable_parameters, upcycle
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import SequenceDataset, collect, concat, load_demos
 from .envs import resolve, suites
@@ -40,9 +41,11 @@ DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-di
 # the log keys a trained checkpoint keeps as its `extra` (what `studies` checks a checkpoint against)
 TRAIN_EXTRA = ("suite", "tasks", "budget", "seed", "train_seconds", "steps", "batch", "recipe", "demos_per_task",
                "train_mode")
+OLD_DEMOS = 25     # old-task demonstrations per task whose observations a retention strategy reads
+RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored)
 ADAPT_EXTRA = ("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed", "train_seconds",
                "steps", "batch", "lr", "recipe", "demos_per_task", "trainable_params", "copied_component",
-               "train_mode")
+               "train_mode", "old_data")
 
 
 def demo_file(task, episodes, settle=0):
@@ -136,10 +139,13 @@ def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None,
                          TRAIN_EXTRA)
 
 
-def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, balance, extra_keys, params=None):
-    """Train `policy` on the windows `data` with settings `s` (`params`: what trains, default all),
-    measuring validation MSE on `val_demos` along the way; write the EMA checkpoint (with
-    `extra_keys` of the log as its extra) and the log `<out>.log.json`. Returns the log."""
+def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, balance, extra_keys, params=None,
+                  objective=None):
+    """Train `policy` on the windows `data` with settings `s` (`params`: what trains, default all;
+    `objective`: a module holding `policy` as `.policy` whose compute_loss is minimised instead of
+    the policy's own), measuring validation MSE on `val_demos` along the way; write the EMA
+    checkpoint (with `extra_keys` of the log as its extra) and the log `<out>.log.json`. Returns the log."""
+    unwrap = (lambda m: m.policy) if objective is not None else (lambda m: m)
     val_batch = None
     if val_demos is not None:
         val = SequenceDataset(val_demos, data.n_obs_steps, data.horizon, data.n_action_steps, data.action_space)
@@ -149,10 +155,10 @@ def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, ba
     def validate(step, result):
         if val_batch is not None:
             log["val_mse"].append({"step": step, "epoch": round(step * s.batch / len(data), 2),
-                                   "mse": round(validation_mse(result.ema, val_batch), 5)})
+                                   "mse": round(validation_mse(unwrap(result.ema), val_batch), 5)})
 
     # resumable: a run cut off goes on from its last saved state (`<out>.train-state.pt`), if it is this run's
-    result = fit(policy, data.batch_fn(s.batch, balance_tasks=balance), s.steps, lr=s.lr, params=params,
+    result = fit(objective or policy, data.batch_fn(s.batch, balance_tasks=balance), s.steps, lr=s.lr, params=params,
                  seed=seed, progress=progress, desc=desc, callback=validate,
                  callback_every=max(1, s.steps // s.val_points), mode=s.mode,
                  state_file=Path(str(out) + ".train-state.pt"), state_extra={"val_mse": log["val_mse"]},
@@ -160,21 +166,24 @@ def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, ba
     log["train_seconds"] = round(result.seconds, 1)
     log["train_mode"] = result.mode
     log["loss"] = [round(x, 5) for x in result.losses]
-    save_checkpoint(out, result.ema, extra={k: log[k] for k in extra_keys})
+    ema = unwrap(result.ema)
+    save_checkpoint(out, ema, extra={k: log[k] for k in extra_keys})
     log["checkpoint"] = str(out)
     write_json_atomic(Path(str(out) + ".log.json"), log, indent=None)
-    result.ema.train_log = log
+    ema.train_log = log
     return log
 
 
 def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=None, progress=True, settings=None,
-                 demos=10):
+                 demos=10, old_demos=OLD_DEMOS, retention=RETENTION):
     """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
     split of the checkpoint's suite) with `strategy` (fdp_lite.adapt.STRATEGIES). `settings` (a
     TrainSettings) defaults to the suite's adaptation budget row `budget` with `demos`
     demonstrations per new task (`Suite.adapt_settings`). The normalizer stays the pretrained one
-    (the frozen parts were trained in its units). Writes the adapted checkpoint and
-    `<out>.log.json`; returns the log."""
+    (the frozen parts were trained in its units). "new_module_anchored" reads the observations of
+    `old_demos` demonstrations per pretraining task (no actions) and weighs its retention term by
+    `retention` (λ; fdp_lite.adapt.Anchored). Writes the adapted checkpoint and `<out>.log.json`;
+    returns the log."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
     if settings is None and (isinstance(demos, bool) or not isinstance(demos, int) or demos < 1):
@@ -187,10 +196,20 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
         raise ValueError(f"checkpoint {checkpoint}: got a policy trained on the {suite.title} suite "
                          f"({', '.join(pretrained_on)}), expected one trained on the {task_suite.title} suite, the "
                          f"suite of the tasks {names}")
-    if strategy == "new_module" and policy.kind not in ("fdp", "sdp", "mode"):
-        raise ValueError(f"strategy: got 'new_module' for a {policy.kind!r} checkpoint, expected an FDP, SDP or "
+    new_module = strategy.startswith("new_module")
+    if new_module and policy.kind not in ("fdp", "sdp", "mode"):
+        raise ValueError(f"strategy: got {strategy!r} for a {policy.kind!r} checkpoint, expected an FDP, SDP or "
                          f"MoDE checkpoint (a {policy.kind!r} policy has no components or experts to add to)")
-    if strategy != "new_module":
+    if strategy in RETAINED and policy.kind != "fdp":
+        raise ValueError(f"strategy: got {strategy!r} for a {policy.kind!r} checkpoint, expected an FDP checkpoint "
+                         f"(its retention term holds FDP's router)")
+    if strategy in RETAINED and (isinstance(old_demos, bool) or not isinstance(old_demos, int) or old_demos < 1):
+        raise ValueError(f"old_demos: got {old_demos!r}, expected an integer >= 1 (old-task demonstrations whose "
+                         f"observations the retention term reads)")
+    if strategy in RETAINED and not (isinstance(retention, (int, float)) and math.isfinite(retention)
+                                     and retention >= 0):
+        raise ValueError(f"retention: got {retention!r}, expected a finite number >= 0")
+    if not new_module:
         trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
     out = check_writable(out or build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt")
     c = policy.config
@@ -198,10 +217,18 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     train_demos, val_demos = split_episodes(concat([load_demos(p) for p in demo_paths(names, s.demos, None, progress,
                                                                                           settle)]))
     data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
-    source = None
-    if strategy == "new_module":
+    source, objective, old_data = None, None, None
+    if new_module:
+        pretrained = policy
         source = most_used(policy, data.gather(torch.arange(len(data)))["obs"])
         policy = upcycle(policy, source)
+    if strategy in RETAINED:  # the old tasks' observations (their actions are never read)
+        old = concat([load_demos(p) for p in demo_paths(pretrained_on, old_demos, None, progress, settle)])
+        windows = SequenceDataset(old, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
+        old_obs = windows.gather(torch.arange(len(windows)))["obs"]
+        objective = Anchored(policy, pretrained, old_obs, retention)
+        old_data = {"tasks": pretrained_on, "demos_per_task": old_demos, "reads": "observations", "windows":
+                    len(old_obs), "retention": retention}
     params = trainable_parameters(policy, strategy)
     policy.requires_grad_(False)  # no gradients for what stays frozen (faster; e.g. router-only skips the denoisers)
     for p in params:
@@ -212,9 +239,9 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
            "trainable_params": sum(p.numel() for p in params), "recipe": policy.extra.get("recipe"),
            "demos_per_task": s.demos, "config": c.to_dict(), "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
-           "steps": s.steps, "batch": s.batch, "lr": s.lr, "val_mse": []}
+           "steps": s.steps, "batch": s.batch, "lr": s.lr, "old_data": old_data, "val_mse": []}
     return _fit_and_save(policy.train(), data, val_demos, s, log, out, seed, progress, f"adapt {strategy}", True,
-                         ADAPT_EXTRA, params=params)
+                         ADAPT_EXTRA, params=params, objective=objective)
 
 
 def pretrained_suite(policy, path):

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from fdp_lite.adapt import STRATEGIES, most_used, trainable_parameters, upcycle
+from fdp_lite.adapt import STRATEGIES, Anchored, most_used, retention_loss, trainable_parameters, upcycle
 from fdp_lite.checkpoint import load_checkpoint, save_checkpoint
 from fdp_lite.policies import PolicyConfig, make_policy
 from fdp_lite.train import fit
@@ -122,7 +122,9 @@ def test_strategies_choose_their_parameters():
     gates = n(sdp.denoiser.gates.parameters())
     assert n(trainable_parameters(sdp, "router")) == gates
     assert n(trainable_parameters(sdp, "router_encoder")) == gates + n(sdp.denoiser.film.parameters())
-    assert set(STRATEGIES) == {"full", "router", "router_encoder", "new_module"}
+    assert set(STRATEGIES) == {"full", "router", "router_encoder", "new_module", "new_module_anchored"}
+    up = upcycle(fdp, 0)
+    assert trainable_parameters(up, "new_module_anchored") == trainable_parameters(up, "new_module")
 
 
 def test_bad_adaptation_requests_are_clear_errors():
@@ -145,3 +147,41 @@ def test_bad_adaptation_requests_are_clear_errors():
         upcycle(trained_fdp(CFG.replace(router_mode="affine")))
     with pytest.raises(ValueError, match=r"added_components: got 3, expected an integer in \[0, num_components=3\)"):
         CFG.replace(added_components=3)
+
+
+def test_the_retention_term_is_the_cross_entropy_to_the_old_routing():
+    pre = torch.tensor([[0.7, 0.2, 0.1], [0.1, 0.1, 0.8]])
+    w = torch.tensor([[0.5, 0.2, 0.1, 0.2], [0.1, 0.05, 0.8, 0.05]])
+    by_hand = -sum(float(pre[i] @ w[i, :3].log()) for i in range(2)) / 2
+    assert abs(float(retention_loss(w, pre)) - by_hand) < 1e-6
+    best = torch.cat([pre, torch.zeros(2, 1)], 1)  # the old weights, the new component none: the entropy of pre
+    assert float(retention_loss(best, pre)) < float(retention_loss(w, pre))
+
+
+def test_anchoring_keeps_the_old_routing_where_plain_new_module_moves_it():
+    """The same new-task data and steps: with the retention term the added component keeps (almost) no
+    weight on old-task observations; without it the router hands it weight there too."""
+    old_obs, new_shift = obs(64, seed=5), torch.tensor([4.0, -4.0, 4.0, 0.0, 0.0])
+    fdp = trained_fdp()
+    new_batches = lambda g: {"obs": torch.randn(16, 2, 5, generator=g) + new_shift,  # noqa: E731
+                             "action": torch.rand(16, 16, 3, generator=g) * 2 - 1}
+    added = {}
+    for strategy, weight in (("new_module", None), ("new_module_anchored", 1.0)):
+        up = upcycle(fdp, 0)
+        model = Anchored(up, fdp, old_obs, weight) if weight is not None else up
+        fit(model, new_batches, 150, lr=3e-3, params=trainable_parameters(up, strategy), progress=False)
+        with torch.no_grad():
+            added[strategy] = float(up.weights(old_obs)[:, -1].mean())
+    assert added["new_module_anchored"] < 0.5 * added["new_module"], added
+
+
+def test_bad_retention_settings_are_clear_errors():
+    fdp = trained_fdp()
+    up = upcycle(fdp, 0)
+    for weight in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"retention weight: got .*, expected a finite number >= 0"):
+            Anchored(up, fdp, obs(), weight)
+    with pytest.raises(ValueError, match=r"old_obs: got none, expected observations of the pretraining tasks"):
+        Anchored(up, fdp, torch.zeros(0, 2, 5), 1.0)
+    with pytest.raises(ValueError, match=r"strategy: got 'new_module_anchored' for a 'sdp' policy, expected an FDP"):
+        trainable_parameters(make_policy("sdp", CFG), "new_module_anchored")

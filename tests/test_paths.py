@@ -20,9 +20,10 @@ def unwritable(tmp_path):
 
 
 def test_check_writable_names_the_path_and_the_reason(unwritable, tmp_path):
-    with pytest.raises(ValueError, match=r"out: cannot write to '.*a-file/out' \(Not a directory\)"):
+    with pytest.raises(ValueError, match=r"out: cannot write to '.*a-file/out' \('.*a-file' is a file, expected a "
+                                         r"folder\)"):
         check_writable(unwritable / "x.pt")
-    with pytest.raises(ValueError, match=r"--video: cannot write to '.*a-file/out' \(Not a directory\)"):
+    with pytest.raises(ValueError, match=r"--video: cannot write to '.*a-file/out' \('.*a-file' is a file"):
         check_writable(unwritable, "--video", folder=True)
     with pytest.raises(ValueError, match=r"out: got '.*', a folder, expected a file path"):
         check_writable(tmp_path)

@@ -117,6 +117,29 @@ def test_adapt_new_module_keeps_the_pretrained_components(trained, tmp_path):
     assert 0 <= log["copied_component"] < old.num_components and len(log["loss"]) == log["steps"]
 
 
+def test_anchored_adaptation_reads_old_observations_and_says_so(trained, tmp_path):
+    log = adapt_policy(trained["fdp"], "new_module_anchored", ["cube-blue"], budget="fast", out=tmp_path / "a.pt",
+                       progress=False, demos=3, old_demos=2, retention=2.0)
+    adapted = load_checkpoint(tmp_path / "a.pt", kind="fdp")
+    assert adapted.extra["old_data"] == log["old_data"]
+    assert log["old_data"] | {"windows": 0} == {"tasks": ["reach", "stack"], "demos_per_task": 2,
+                                                "reads": "observations", "windows": 0, "retention": 2.0}
+    assert log["old_data"]["windows"] > 0
+    assert adapted.num_components == load_checkpoint(trained["fdp"]).num_components + 1
+    for bad, message in ((dict(retention=-1.0), r"retention: got -1.0, expected a finite number >= 0"),
+                         (dict(retention=float("nan")), r"retention: got nan"),
+                         (dict(old_demos=0), r"old_demos: got 0, expected an integer >= 1")):
+        with pytest.raises(ValueError, match=message):
+            adapt_policy(trained["fdp"], "new_module_anchored", ["cube-blue"], budget="fast", out=tmp_path / "b.pt",
+                         progress=False, demos=3, **bad)
+    with pytest.raises(ValueError, match=r"strategy: got 'new_module_anchored' for a 'dp' checkpoint"):
+        adapt_policy(trained["dp"], "new_module_anchored", ["cube-blue"], budget="fast", out=tmp_path / "b.pt",
+                     progress=False, demos=3)
+    with pytest.raises(ValueError, match=r"budget: got 'huge'"):
+        adapt_policy(trained["fdp"], "new_module_anchored", ["cube-blue"], budget="huge", out=tmp_path / "b.pt")
+    assert not (tmp_path / "b.pt").exists()
+
+
 def test_adapt_on_metaworld_adds_a_component(trained, tmp_path):
     log = adapt_policy(trained["metaworld_fdp"], "new_module", ["door-close"], budget="fast", out=tmp_path / "n.pt",
                        progress=False, demos=3)

@@ -19,6 +19,8 @@ EXPERIMENTS = {
     "arm-train-modes": ("train_modes", None), "metaworld-multitask": ("multitask", "metaworld"),
     "metaworld-recipe": ("recipe", "metaworld"), "metaworld-adaptation": ("adaptation", "metaworld"),
     "metaworld-adapt-tuning": ("adapt_tuning", "metaworld"),
+    "arm-retention-tuning": ("retention_tuning", "arm"),
+    "metaworld-retention-tuning": ("retention_tuning", "metaworld"),
 }
 # the committed table of each experiment (`reproduce`'s default --out)
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}

@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..adapt import RETAINED
 from ..checkpoint import load_checkpoint
 from ..envs import resolve
 from ..evaluate import evaluate
 from ..paths import repo_relative
-from ..pipeline import adapt_policy, evaluate_tasks, train_policy, trained_batch
+from ..pipeline import OLD_DEMOS, RETENTION, adapt_policy, evaluate_tasks, train_policy, trained_batch
 from ..settings import Recipe, TrainSettings
 from ..train import resolve_mode
 
@@ -87,9 +88,14 @@ class AdaptJob:
     old_episodes: int
     out: Path = None
     settle: int = 0
+    old_demos: int = OLD_DEMOS   # a retention strategy: old-task demonstrations per task (observations read)
+    retention: float = RETENTION  # its λ
 
     def demos(self):
-        return {(t, self.settings.demos, self.settle) for t in self.new_tasks} if self.strategy else set()
+        if not self.strategy:
+            return set()
+        old = {(t, self.old_demos, self.settle) for t in self.old_tasks} if self.strategy in RETAINED else set()
+        return {(t, self.settings.demos, self.settle) for t in self.new_tasks} | old
 
     def run(self):
         res = {"seed": self.seed, "pretrained_checkpoint": repo_relative(self.pretrained)}
@@ -97,10 +103,11 @@ class AdaptJob:
             policy = load_checkpoint(self.pretrained)
         else:
             log = adapt_policy(self.pretrained, self.strategy, list(self.new_tasks), self.budget, self.seed, self.out,
-                               progress=False, settings=self.settings)
+                               progress=False, settings=self.settings, old_demos=self.old_demos,
+                               retention=self.retention)
             policy = load_checkpoint(self.out)
             res.update({k: log[k] for k in ("steps", "batch", "lr", "train_seconds", "trainable_params", "params",
-                                            "copied_component")},
+                                            "copied_component", "old_data")},
                        checkpoint=repo_relative(self.out),
                        final_val_mse=log["val_mse"][-1]["mse"] if log["val_mse"] else None)
         res["new"] = evaluate_tasks(policy, list(self.new_tasks), self.episodes, self.eval_seed, workers=1)

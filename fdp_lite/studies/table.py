@@ -19,7 +19,7 @@ from ..stats import wilson_interval
 CHOOSE = "it is left as it is: choose another path with --out, or pass --overwrite to start a new table there"
 # the header fields that say how a table's results were made: a run resumes a table only when these agree
 SETTINGS = ("budget_settings", "policy_settings", "recipe", "tasks", "settings", "new_tasks", "old_tasks", "batch",
-            "demos_per_task", "policy", "base", "steps", "mode", "modes", "seed", "pretrained_results")
+            "demos_per_task", "policy", "base", "steps", "mode", "modes", "seed", "pretrained_results", "old_data")
 
 
 class Interrupted(KeyboardInterrupt):

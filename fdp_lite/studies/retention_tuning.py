@@ -1,0 +1,76 @@
+"""`reproduce arm-retention-tuning` / `metaworld-retention-tuning`: the weight λ of the retention term of
+FDP's "new_module_anchored" adaptation (fdp_lite.adapt.Anchored), chosen on validation seeds.
+
+Declared before its first result: seed 0's pretrained FDP of the suite's multitask table, adapted to the
+held-out tasks with 10 demonstrations per new task at the suite's adaptation budget row, λ in RETENTIONS
+(λ = 0 is plain "new_module" with the same data pipeline), the retention term reading the observations
+of OLD_DEMOS demonstrations per old task; scored on validation seeds (VAL_SEED ..), 20 episodes per new
+task and 10 per old task. `choice`: the λ with the highest validation success averaged over the new and
+the old tasks (each task weighted equally; ties: the smaller λ). Resumable like the other studies.
+"""
+from pathlib import Path
+
+import numpy as np
+
+from ..envs import suite as get_suite
+from ..paths import REPO, repo_relative
+from ..pipeline import EVAL_SEED, OLD_DEMOS, VAL_SEED
+from .adaptation import pretrained_checkpoint, run_entries, same, summarize_row
+from .jobs import AdaptJob
+from .table import ResultsTable
+
+RETENTIONS = (0.0, 0.1, 1.0, 10.0)
+STUDY = {"demos": 10, "episodes": 20, "old_episodes": 10, "old_demos": OLD_DEMOS}
+FAST = dict(demos=3, episodes=2, old_episodes=1, old_demos=2)
+
+
+def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True, command=None,
+              executor="local", address=None, overwrite=False):
+    suite = get_suite(suite)
+    experiment = f"{suite.name}-retention-tuning"
+    table = ResultsTable(out, experiment, budget, overwrite)
+    pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
+    study = {**STUDY, **(FAST if budget == "fast" else {})}
+    new_tasks, old_tasks = tuple(suite.task_names("adapt")), tuple(suite.task_names("pretrain"))
+    settings = suite.adapt_settings(budget, study["demos"])
+    data = table.header(
+        experiment=f"{experiment}: the retention weight of FDP's anchored new module, on validation seeds",
+        command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --out {table.path}",
+        settings=settings.to_dict(), demos_per_task=study["demos"], pretrained_results=repo_relative(pretrained),
+        old_data={"demos_per_task": study["old_demos"], "reads": "observations"},
+        validation=f"{study['episodes']} episodes per new task and {study['old_episodes']} per old task on env seeds "
+                   f"{VAL_SEED}.. (never the evaluation seeds {EVAL_SEED}..)", rows={})
+    ckpt = pretrained_checkpoint(pretrained, "fdp", 0)
+    jobs = {}
+    for weight in RETENTIONS:
+        name = f"fdp/new_module_anchored/retention {weight:g}"
+        r = data["rows"][name] = {"kind": "fdp", "strategy": "new_module_anchored", "retention": weight,
+                                  "per_seed": []}
+        kept = [e for e in table.old.get("rows", {}).get(name, {}).get("per_seed", [])
+                if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt))]
+        if kept:
+            r["per_seed"] = kept
+            summarize_row(r)
+            continue
+        jobs[name] = AdaptJob(ckpt, "new_module_anchored", new_tasks, old_tasks, 0, budget, settings, VAL_SEED,
+                              study["episodes"], study["old_episodes"],
+                              table.checkpoint(f"fdp_anchored_{weight:g}.pt"), suite.recipe.settle,
+                              study["old_demos"], weight)
+    if progress:
+        print(f"{len(RETENTIONS) - len(jobs)} rows already done; {len(jobs)} to run", flush=True)
+    run_entries(table, jobs, lambda name: data["rows"][name], jobs_at_once, progress, executor, address)
+    done = {name: r for name, r in data["rows"].items() if r["per_seed"]}
+    if done:
+        score = {name: float(np.mean([v["success_rate"] for part in ("new_tasks", "old_tasks")
+                                      for v in r[part].values()])) for name, r in done.items()}
+        best = max(done, key=lambda n: (round(score[n], 6), -done[n]["retention"]))
+        data["choice"] = {"retention": done[best]["retention"], "validation_success": score[best],
+                          "by_retention": {str(r["retention"]): score[n] for n, r in done.items()}}
+    return table.write()
+
+
+def lines(data):
+    out = [f"{name:40s} new {r['new_success']:.3f}  old {r['old_success']:.3f}"
+           for name, r in data["rows"].items() if r["per_seed"]]
+    return out + ([f"choice: retention {data['choice']['retention']:g} (validation success "
+                   f"{data['choice']['validation_success']:.3f})"] if "choice" in data else [])
