@@ -390,3 +390,17 @@ def test_every_committed_table_is_resumed_by_this_code(tmp_path, monkeypatch):
                 studies.reproduce(table["experiment_id"], **options)  # a machine with other modes: its own table
             continue
         studies.reproduce(table["experiment_id"], **options)
+
+
+def test_retention_tuning_plans_each_weight_on_validation_seeds(tmp_path, monkeypatch):
+    from fdp_lite.pipeline import OLD_DEMOS, VAL_SEED
+    from fdp_lite.studies import retention_tuning
+
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
+    table = retention_tuning.reproduce("course", tmp_path / "results" / "rt.json", progress=False)
+    assert {j.retention for j in planned.values()} == set(retention_tuning.RETENTIONS)
+    assert {(j.strategy, j.eval_seed, j.old_demos, j.settings.demos) for j in planned.values()} == {
+        ("new_module_anchored", VAL_SEED, OLD_DEMOS, 10)}
+    assert all(("stack", OLD_DEMOS, 8) in j.demos() for j in planned.values())  # the old tasks' observations
+    assert table["old_data"] == {"demos_per_task": OLD_DEMOS, "reads": "observations"} and "choice" not in table

@@ -22,14 +22,22 @@ STUDY = {"strategies": (("fdp", "new_module"), ("fdp", "full"), ("dp", "full")),
 FAST = dict(settings=[dict(steps=10, lr=1e-4), dict(steps=10, lr=1e-3)], demos=3, episodes=2, old_episodes=1)
 
 
+def start(study, suite, budget, out, pretrained, overwrite):
+    """What an adaptation tuning study starts from: (the Suite, the experiment "<suite>-<study>", its
+    ResultsTable, the pretrained multitask results (default: the suite's committed table), the new
+    tasks, the old tasks)."""
+    suite = get_suite(suite)
+    experiment = f"{suite.name}-{study}"
+    pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
+    return (suite, experiment, ResultsTable(out, experiment, budget, overwrite), pretrained,
+            tuple(suite.task_names("adapt")), tuple(suite.task_names("pretrain")))
+
+
 def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True, command=None,
               executor="local", address=None, overwrite=False):
-    suite = get_suite(suite)
-    experiment = f"{suite.name}-adapt-tuning"
-    table = ResultsTable(out, experiment, budget, overwrite)
-    pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
+    suite, experiment, table, pretrained, new_tasks, old_tasks = start("adapt-tuning", suite, budget, out, pretrained,
+                                                                       overwrite)
     study = {**STUDY, **(FAST if budget == "fast" else {})}
-    new_tasks, old_tasks = tuple(suite.task_names("adapt")), tuple(suite.task_names("pretrain"))
     batch = suite.adapt_budget[budget]["batch"]
     data = table.header(
         experiment=f"{experiment}: adaptation steps and learning rate on validation seeds",

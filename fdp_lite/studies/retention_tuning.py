@@ -8,16 +8,13 @@ of OLD_DEMOS demonstrations per old task; scored on validation seeds (VAL_SEED .
 task and 10 per old task. `choice`: the λ with the highest validation success averaged over the new and
 the old tasks (each task weighted equally; ties: the smaller λ). Resumable like the other studies.
 """
-from pathlib import Path
-
 import numpy as np
 
-from ..envs import suite as get_suite
-from ..paths import REPO, repo_relative
+from ..paths import repo_relative
 from ..pipeline import EVAL_SEED, OLD_DEMOS, VAL_SEED
+from .adapt_tuning import start
 from .adaptation import pretrained_checkpoint, run_entries, same, summarize_row
 from .jobs import AdaptJob
-from .table import ResultsTable
 
 RETENTIONS = (0.0, 0.1, 1.0, 10.0)
 STUDY = {"demos": 10, "episodes": 20, "old_episodes": 10, "old_demos": OLD_DEMOS}
@@ -26,12 +23,9 @@ FAST = dict(demos=3, episodes=2, old_episodes=1, old_demos=2)
 
 def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True, command=None,
               executor="local", address=None, overwrite=False):
-    suite = get_suite(suite)
-    experiment = f"{suite.name}-retention-tuning"
-    table = ResultsTable(out, experiment, budget, overwrite)
-    pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
+    suite, experiment, table, pretrained, new_tasks, old_tasks = start("retention-tuning", suite, budget, out,
+                                                                       pretrained, overwrite)
     study = {**STUDY, **(FAST if budget == "fast" else {})}
-    new_tasks, old_tasks = tuple(suite.task_names("adapt")), tuple(suite.task_names("pretrain"))
     settings = suite.adapt_settings(budget, study["demos"])
     data = table.header(
         experiment=f"{experiment}: the retention weight of FDP's anchored new module, on validation seeds",
