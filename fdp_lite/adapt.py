@@ -17,7 +17,13 @@ Strategies (`STRATEGIES`), as in the paper's adaptation study:
   from the pretrained router's weights to the adapted router's weights of the K old components
   (`Anchored`). Trained on new-task data alone the router also moves weight to the new component on
   old-task states, and the frozen old components no longer decide there: the old skills are lost.
-  The term holds the old routing where the old tasks' states are, and leaves the new tasks' free.
+  The term holds the old routing where the old tasks' states are, and leaves the new tasks' free;
+- "full_distill" (every kind; beyond the paper): "full" plus λ times the policy's own diffusion loss on
+  old-task observations paired with the pretrained policy's actions there (one chunk sampled per
+  observation window before training: distillation through the pretrained policy's samples, the same
+  old observations as "new_module_anchored", no old actions);
+- "full_replay" (every kind; the rehearsal upper bound): "full" plus λ times the diffusion loss on the
+  old tasks' demonstration windows, actions included (`Rehearsed` for both).
 
 `upcycle` of an FDP is function-preserving: the copy and its source split the source's weight in
 two (softmax: both logits lowered by log 2; raw weights: both halved), so before any training the
@@ -33,8 +39,11 @@ import torch
 from .nets import stack_members, take_member
 from .policies import FactorizedDiffusionPolicy, make_policy
 
-STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_anchored")
-RETAINED = ("new_module_anchored",)  # the strategies that read old-task observations
+STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_anchored", "full_distill", "full_replay")
+RETAINED = ("new_module_anchored", "full_distill", "full_replay")  # the strategies that read old-task data
+# what each of them reads of the old tasks
+READS = {"new_module_anchored": "observations", "full_distill": "observations",
+         "full_replay": "observations and actions"}
 ROUTED = ("fdp", "sdp", "mode")  # the kinds with a router or gates
 
 
@@ -80,7 +89,7 @@ def trainable_parameters(policy, strategy):
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
     kind = policy.kind
-    if strategy == "full":
+    if strategy in ("full", "full_distill", "full_replay"):
         return list(policy.parameters())
     if kind not in ROUTED:
         raise ValueError(f"strategy: got {strategy!r} for a {kind!r} policy, expected 'full' (a {kind!r} policy has "
@@ -140,6 +149,34 @@ class Anchored(torch.nn.Module):
         loss = self.policy.compute_loss(batch, generator)
         rows = torch.randint(0, len(self.old_obs), (batch["obs"].shape[0],), generator=generator)
         return loss + self.weight * retention_loss(self.policy.weights(self.old_obs[rows]), self.old_weights[rows])
+
+
+class Rehearsed(torch.nn.Module):
+    """What "full_distill" and "full_replay" train: `policy`'s loss on a new-task batch plus `weight` (λ)
+    times its loss on a batch of the old windows {"obs" (N, To, Do), "action" (N, H, Da)} (drawn with the
+    training generator, the new batch's size): demonstration actions (replay) or the pretrained policy's
+    sampled ones (distill, `pseudo_actions`). `.policy` is the adapted policy."""
+
+    def __init__(self, policy, old, weight):
+        super().__init__()
+        if not math.isfinite(weight) or weight < 0:
+            raise ValueError(f"retention weight: got {weight!r}, expected a finite number >= 0")
+        if old is None or len(old.get("obs", ())) == 0:
+            raise ValueError("old: got no windows, expected windows of the pretraining tasks")
+        self.policy, self.old, self.weight = policy, old, float(weight)
+
+    def compute_loss(self, batch, generator=None):
+        loss = self.policy.compute_loss(batch, generator)
+        rows = torch.randint(0, len(self.old["obs"]), (batch["obs"].shape[0],), generator=generator)
+        return loss + self.weight * self.policy.compute_loss({k: v[rows] for k, v in self.old.items()}, generator)
+
+
+@torch.no_grad()
+def pseudo_actions(pretrained, obs, seed=0, batch=1024):
+    """The pretrained policy's action chunk (N, H, Da) for each observation window (N, To, Do), sampled
+    with its own sampler (a generator seeded with `seed`): what "full_distill" trains the old tasks on."""
+    g = torch.Generator().manual_seed(seed)
+    return torch.cat([pretrained.sample(obs[i:i + batch], generator=g) for i in range(0, len(obs), batch)])
 
 
 @torch.no_grad()

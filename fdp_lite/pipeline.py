@@ -20,7 +20,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .adapt import RETAINED, STRATEGIES, Anchored, most_used, trainable_parameters, upcycle
+from .adapt import (
+    READS,
+    RETAINED,
+    STRATEGIES,
+    Anchored,
+    Rehearsed,
+    most_used,
+    pseudo_actions,
+    trainable_parameters,
+    upcycle,
+)
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import SequenceDataset, collect, concat, load_demos
 from .envs import resolve, suites
@@ -41,8 +51,8 @@ DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-di
 # the log keys a trained checkpoint keeps as its `extra` (what `studies` checks a checkpoint against)
 TRAIN_EXTRA = ("suite", "tasks", "budget", "seed", "train_seconds", "steps", "batch", "recipe", "demos_per_task",
                "train_mode")
-OLD_DEMOS = 25     # old-task demonstrations per task whose observations a retention strategy reads
-RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored)
+OLD_DEMOS = 25     # old-task demonstrations per task a retention strategy reads (fdp_lite.adapt.READS)
+RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored, Rehearsed)
 ADAPT_EXTRA = ("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed", "train_seconds",
                "steps", "batch", "lr", "recipe", "demos_per_task", "trainable_params", "copied_component",
                "train_mode", "old_data")
@@ -200,7 +210,7 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     if new_module and policy.kind not in ("fdp", "sdp", "mode"):
         raise ValueError(f"strategy: got {strategy!r} for a {policy.kind!r} checkpoint, expected an FDP, SDP or "
                          f"MoDE checkpoint (a {policy.kind!r} policy has no components or experts to add to)")
-    if strategy in RETAINED and policy.kind != "fdp":
+    if strategy == "new_module_anchored" and policy.kind != "fdp":
         raise ValueError(f"strategy: got {strategy!r} for a {policy.kind!r} checkpoint, expected an FDP checkpoint "
                          f"(its retention term holds FDP's router)")
     if strategy in RETAINED and (isinstance(old_demos, bool) or not isinstance(old_demos, int) or old_demos < 1):
@@ -217,18 +227,22 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     train_demos, val_demos = split_episodes(concat([load_demos(p) for p in demo_paths(names, s.demos, None, progress,
                                                                                           settle)]))
     data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
-    source, objective, old_data = None, None, None
+    source, objective, old_data, pretrained = None, None, None, policy  # pretrained: before upcycling
     if new_module:
-        pretrained = policy
         source = most_used(policy, data.gather(torch.arange(len(data)))["obs"])
         policy = upcycle(policy, source)
-    if strategy in RETAINED:  # the old tasks' observations (their actions are never read)
+    if strategy in RETAINED:  # the old tasks' windows: their observations, and their actions for replay only
         old = concat([load_demos(p) for p in demo_paths(pretrained_on, old_demos, None, progress, settle)])
         windows = SequenceDataset(old, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
-        old_obs = windows.gather(torch.arange(len(windows)))["obs"]
-        objective = Anchored(policy, pretrained, old_obs, retention)
-        old_data = {"tasks": pretrained_on, "demos_per_task": old_demos, "reads": "observations", "windows":
-                    len(old_obs), "retention": retention}
+        old_batch = windows.gather(torch.arange(len(windows)))
+        if strategy == "new_module_anchored":
+            objective = Anchored(policy, pretrained, old_batch["obs"], retention)
+        else:
+            if strategy == "full_distill":  # the demonstrations' actions replaced: never trained on
+                old_batch["action"] = pseudo_actions(policy, old_batch["obs"], seed)  # still the pretrained weights
+            objective = Rehearsed(policy, old_batch, retention)
+        old_data = {"tasks": pretrained_on, "demos_per_task": old_demos, "reads": READS[strategy],
+                    "windows": len(old_batch["obs"]), "retention": retention}
     params = trainable_parameters(policy, strategy)
     policy.requires_grad_(False)  # no gradients for what stays frozen (faster; e.g. router-only skips the denoisers)
     for p in params:

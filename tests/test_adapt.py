@@ -2,7 +2,16 @@
 import pytest
 import torch
 
-from fdp_lite.adapt import STRATEGIES, Anchored, most_used, retention_loss, trainable_parameters, upcycle
+from fdp_lite.adapt import (
+    STRATEGIES,
+    Anchored,
+    Rehearsed,
+    most_used,
+    pseudo_actions,
+    retention_loss,
+    trainable_parameters,
+    upcycle,
+)
 from fdp_lite.checkpoint import load_checkpoint, save_checkpoint
 from fdp_lite.policies import PolicyConfig, make_policy
 from fdp_lite.train import fit
@@ -122,7 +131,10 @@ def test_strategies_choose_their_parameters():
     gates = n(sdp.denoiser.gates.parameters())
     assert n(trainable_parameters(sdp, "router")) == gates
     assert n(trainable_parameters(sdp, "router_encoder")) == gates + n(sdp.denoiser.film.parameters())
-    assert set(STRATEGIES) == {"full", "router", "router_encoder", "new_module", "new_module_anchored"}
+    assert set(STRATEGIES) == {"full", "router", "router_encoder", "new_module", "new_module_anchored", "full_distill",
+                               "full_replay"}
+    assert trainable_parameters(fdp, "full_distill") == trainable_parameters(fdp, "full_replay") == list(
+        fdp.parameters())
     up = upcycle(fdp, 0)
     assert trainable_parameters(up, "new_module_anchored") == trainable_parameters(up, "new_module")
 
@@ -185,3 +197,23 @@ def test_bad_retention_settings_are_clear_errors():
         Anchored(up, fdp, torch.zeros(0, 2, 5), 1.0)
     with pytest.raises(ValueError, match=r"strategy: got 'new_module_anchored' for a 'sdp' policy, expected an FDP"):
         trainable_parameters(make_policy("sdp", CFG), "new_module_anchored")
+
+
+def test_rehearsal_adds_the_weighted_loss_of_the_old_windows():
+    """Rehearsed's loss is the new batch's loss plus λ times the loss of old windows (the same generator
+    draws both); distillation's old actions are the pretrained policy's own samples."""
+    dp = make_policy("dp", CFG.replace(horizon=16)).eval()
+    dp.normalizer.fit(obs=torch.randn(64, 5), action=torch.randn(64, 3))
+    old_obs = obs(32, seed=7)
+    old = {"obs": old_obs, "action": pseudo_actions(dp, old_obs, seed=1)}
+    assert old["action"].shape == (32, 16, 3) and torch.equal(old["action"], pseudo_actions(dp, old_obs, seed=1))
+    new = batch_fn(torch.Generator().manual_seed(3))
+    zero, one = Rehearsed(dp, old, 0.0), Rehearsed(dp, old, 1.0)
+    with torch.no_grad():
+        plain = float(dp.compute_loss(new, torch.Generator().manual_seed(4)))
+        assert abs(float(zero.compute_loss(new, torch.Generator().manual_seed(4))) - plain) < 1e-6
+        assert float(one.compute_loss(new, torch.Generator().manual_seed(4))) > plain
+    with pytest.raises(ValueError, match=r"retention weight: got -0.5, expected a finite number >= 0"):
+        Rehearsed(dp, old, -0.5)
+    with pytest.raises(ValueError, match=r"old: got no windows"):
+        Rehearsed(dp, {"obs": torch.zeros(0, 2, 5), "action": torch.zeros(0, 16, 3)}, 1.0)

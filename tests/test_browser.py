@@ -9,9 +9,11 @@ drawing its own recording (the colours of its series, which rerun's welcome or e
 not have), no request to a host other than this machine, and its kernel shut down with everything
 it started; the server shuts down at the end. 04's run-all, the long one, goes on while 00 is
 opened, run and measured: its kernel computes while the browser draws 00.
-Screenshots land in build/screenshots/ for a person to look at.
+Screenshots of every scene and viewer land in build/screenshots/ for a person to look at (and of each
+whole notebook with FDP_PAGE_SCREENSHOTS=1).
 """
 import json
+import os
 import re
 import shutil
 import time
@@ -230,9 +232,10 @@ def finish(lab, opened):
         t = time.perf_counter()
         r.viewers = measure_viewers(page, lab.shots, r.name, EXPECT[r.name])
         r.times["rerun"] = time.perf_counter() - t
-        t = time.perf_counter()
-        whole_page_screenshot(page, lab.shots / f"{r.name}.png")
-        r.times["screenshot"] = time.perf_counter() - t
+        if os.environ.get("FDP_PAGE_SCREENSHOTS") == "1":  # the whole notebook in one image: 5-10 s each
+            t = time.perf_counter()
+            whole_page_screenshot(page, lab.shots / f"{r.name}.png")
+            r.times["screenshot"] = time.perf_counter() - t
     finally:
         close(lab, opened)
     return r

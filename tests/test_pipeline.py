@@ -140,6 +140,15 @@ def test_anchored_adaptation_reads_old_observations_and_says_so(trained, tmp_pat
     assert not (tmp_path / "b.pt").exists()
 
 
+@pytest.mark.parametrize("strategy, reads", [("full_replay", "observations and actions"),
+                                             ("full_distill", "observations")])
+def test_rehearsal_strategies_say_what_old_data_they_read(trained, tmp_path, strategy, reads):
+    log = adapt_policy(trained["dp"], strategy, ["cube-blue"], budget="fast", out=tmp_path / "r.pt", progress=False,
+                       demos=3, old_demos=2)
+    assert log["old_data"]["reads"] == reads and log["old_data"]["demos_per_task"] == 2
+    assert log["trainable_params"] == log["params"] and load_checkpoint(tmp_path / "r.pt").extra["strategy"] == strategy
+
+
 def test_adapt_on_metaworld_adds_a_component(trained, tmp_path):
     log = adapt_policy(trained["metaworld_fdp"], "new_module", ["door-close"], budget="fast", out=tmp_path / "n.pt",
                        progress=False, demos=3)

@@ -175,7 +175,7 @@ def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
     """The same fast study here and on a local Ray instance (its job in a Ray worker process): the
     same table, but for timings and checkpoint paths."""
     pytest.importorskip("ray")
-    two_arm_tasks(monkeypatch, recipe)
+    monkeypatch.setattr(recipe, "get_suite", lambda name: dataclasses.replace(suite(name), tasks={"reach": "pretrain"}))
     monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}}, "eval_only": {}})
     tables = {ex: recipe.reproduce("fast", tmp_path / ex / "r.json", executor=ex, progress=False)
               for ex in ("local", "ray")}
