@@ -31,7 +31,6 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "notebook_run(stem): the test reads that notebook's graded runs "
                                        "(the notebook_runs fixture)")
     config.addinivalue_line("markers", "last: runs after every other test")
-    config.addinivalue_line("markers", "ray_comparison: the test reads the ray_comparison fixture's run")
 
 
 def pytest_collection_modifyitems(items):
@@ -40,15 +39,13 @@ def pytest_collection_modifyitems(items):
     def rank(item):
         if item.get_closest_marker("last"):
             return 3
-        if item.get_closest_marker("notebook_run") or item.get_closest_marker("ray_comparison"):
-            return 2
-        return 1 if item.path.name == "test_browser.py" else 0
+        return 1 if item.path.name == "test_browser.py" else 2 if item.get_closest_marker("notebook_run") else 0
     items.sort(key=rank)  # stable: the order within each group is kept
 
 
 # modules whose tests use both cores and time what they see (a browser): no notebook run starts
 # in the background meanwhile
-BUSY_MODULES = set()
+BUSY_MODULES = {"test_browser.py"}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -82,25 +79,3 @@ def data_files():
 def data_at_start():
     """data/ as the session found it (tests/test_data_untouched.py compares it at the end)."""
     return data_files()
-
-
-@pytest.fixture(scope="session", autouse=True)
-def ray_comparison(request, tmp_path_factory):
-    """tests/ray_comparison.py, started now in a process of its own when a collected test reads it (and Ray
-    is installed): `.communicate()` gives its output."""
-    import importlib.util
-    import subprocess
-    import sys
-
-    wanted = any(item.get_closest_marker("ray_comparison") for item in request.session.items)
-    if not wanted or importlib.util.find_spec("ray") is None:
-        yield None
-        return
-    root = tmp_path_factory.mktemp("ray_comparison")
-    env = {**os.environ, "FDP_BUILD_DIR": str(root / "build")}
-    proc = subprocess.Popen([sys.executable, str(Path(__file__).parent / "ray_comparison.py"), str(root)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    yield proc
-    if proc.poll() is None:
-        proc.kill()
-        proc.communicate()

@@ -171,19 +171,19 @@ def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
                                           for t in table["tasks"])
 
 
-@pytest.mark.ray_comparison
-def test_the_ray_executor_gives_the_local_results(ray_comparison):
+def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
     """The same fast study here and on a local Ray instance (its job in a Ray worker process): the
-    same table, but for timings and checkpoint paths (tests/ray_comparison.py, run in the background)."""
-    if ray_comparison is None:
-        pytest.skip("ray is not installed (pip install 'ray==2.60.0')")
-    out, err = ray_comparison.communicate(timeout=600)
-    assert ray_comparison.returncode == 0, err[-3000:]
-    rows = json.loads(out.strip().splitlines()[-1])
-    strip = {ex: {name: {k: v for k, v in row.items() if k not in TIMINGS} for name, row in r.items()}
-             for ex, r in rows.items()}
-    assert strip["local"] == strip["ray"] and set(strip["ray"]) == {"base"}
-    assert all("ray" in row["checkpoint"] for row in rows["ray"].values())
+    same table, but for timings and checkpoint paths."""
+    pytest.importorskip("ray")
+    monkeypatch.setattr(recipe, "get_suite", lambda name: dataclasses.replace(suite(name), tasks={"reach": "pretrain"}))
+    monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}}, "eval_only": {}})
+    tables = {ex: recipe.reproduce("fast", tmp_path / ex / "r.json", executor=ex, progress=False)
+              for ex in ("local", "ray")}
+    strip = {name: {k: v for k, v in row.items() if k not in TIMINGS} for name, row in tables["local"]["rows"].items()}
+    assert strip == {name: {k: v for k, v in row.items() if k not in TIMINGS}
+                     for name, row in tables["ray"]["rows"].items()}
+    assert all(row["checkpoint"].startswith(str(tmp_path / "ray")) or "ray" in row["checkpoint"]
+               for row in tables["ray"]["rows"].values())
 
 
 def test_a_results_table_keeps_its_wall_time_and_places_checkpoints(tmp_path, monkeypatch):
