@@ -11,18 +11,41 @@ os.environ.setdefault("FDP_INLINE_PLOTS", "0")
 torch.set_num_threads(1)
 
 
-@pytest.fixture(scope="session")
-def trained(tmp_path_factory):
-    """The tests' tiny checkpoints (fast budget: 3 demonstrations per task, 20 steps), trained once
-    per session: a multitask FDP and DP on the arm tasks reach + stack, a single-task FDP on reach,
-    and a multitask FDP on two MetaWorld tasks. Tests read them and write elsewhere."""
+# the tests' tiny checkpoints (fast budget: 3 demonstrations per task, 20 steps): name -> (tasks, kind)
+TRAINED = {"fdp": ("reach,stack", "fdp"), "dp": ("reach,stack", "dp"), "single": ("reach", "fdp"),
+           "metaworld_fdp": ("door-open,drawer-open", "fdp")}
+
+
+def _train(tasks, kind, out):
+    """In the training worker: one of TRAINED, one torch thread."""
+    torch.set_num_threads(1)
     from fdp_lite.pipeline import train_policy
 
+    return train_policy(tasks, kind, "fast", seed=0, out=out, progress=False)["checkpoint"]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _training(request, tmp_path_factory):
+    """TRAINED, trained in a worker process from the session's start when a collected test reads them
+    (the first ones that do come a few files in): name -> its future."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    if not any("trained" in item.fixturenames for item in request.session.items):
+        yield {}
+        return
     root = tmp_path_factory.mktemp("trained")
-    jobs = {"fdp": ("reach,stack", "fdp"), "dp": ("reach,stack", "dp"), "single": ("reach", "fdp"),
-            "metaworld_fdp": ("door-open,drawer-open", "fdp")}
-    return {name: Path(train_policy(tasks, kind, "fast", seed=0, out=root / f"{name}.pt", progress=False)["checkpoint"])
-            for name, (tasks, kind) in jobs.items()}
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    yield {name: pool.submit(_train, tasks, kind, root / f"{name}.pt") for name, (tasks, kind) in TRAINED.items()}
+    pool.shutdown(cancel_futures=True)
+
+
+@pytest.fixture(scope="session")
+def trained(_training):
+    """The tests' tiny checkpoints (TRAINED): a multitask FDP and DP on the arm tasks reach + stack, a
+    single-task FDP on reach, and a multitask FDP on two MetaWorld tasks. Tests read them and write
+    elsewhere."""
+    return {name: Path(future.result()) for name, future in _training.items()}
 
 
 # ------------------------------------------------------------------ notebook runs in the background

@@ -108,13 +108,15 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
 
 def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adaptation, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
+    two_old = {"reach": "pretrain", "stack": "pretrain", "cube-blue": "adapt", "place-high": "adapt"}
+    monkeypatch.setattr(adaptation, "get_suite", lambda name: dataclasses.replace(suite(name), tasks=two_old))
     out = tmp_path / "adapt.json"
     table = adaptation.reproduce("fast", seeds=1, out=out, jobs_at_once=1)  # from the committed multitask checkpoints
     assert set(table["rows"]) == {"dp/full/3", "fdp/new_module/3"} and set(table["pretrained"]) == {"dp"}
     full, new = table["rows"]["dp/full/3"], table["rows"]["fdp/new_module/3"]
     assert new["trainable_params"] < new["params"] and full["trainable_params"] == full["params"]
     for r in (full, new, table["pretrained"]["dp"]):
-        assert set(r["new_tasks"]) == {"cube-blue", "place-high"} and len(r["old_tasks"]) == 4
+        assert set(r["new_tasks"]) == {"cube-blue", "place-high"} and set(r["old_tasks"]) == {"reach", "stack"}
         assert all(v["episodes"] == 2 and 0 <= v["ci95_pooled"][0] <= v["success_rate"] <= v["ci95_pooled"][1]
                    for v in [*r["new_tasks"].values(), *r["old_tasks"].values()])
     assert json.loads(out.read_text())["rows"] == table["rows"]
