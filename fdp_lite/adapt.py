@@ -118,6 +118,13 @@ def trainable_parameters(policy, strategy):
     return routing + encoder
 
 
+def check_retention(weight, name="retention"):
+    """The retention term's weight λ as a float, if it is a finite number >= 0 (else a ValueError)."""
+    if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight < 0:
+        raise ValueError(f"{name}: got {weight!r}, expected a finite number >= 0")
+    return float(weight)
+
+
 def retention_loss(weights, pretrained_weights):
     """λ's term of "new_module_anchored": the mean cross-entropy −Σ_k w_pre,k log w_k from the pretrained
     router's weights (B, K) to the adapted router's weights (B, K + added) restricted to the K old
@@ -135,8 +142,7 @@ class Anchored(torch.nn.Module):
 
     def __init__(self, policy, pretrained, old_obs, weight):
         super().__init__()
-        if not math.isfinite(weight) or weight < 0:
-            raise ValueError(f"retention weight: got {weight!r}, expected a finite number >= 0")
+        check_retention(weight, "retention weight")
         if old_obs is None or len(old_obs) == 0:
             raise ValueError("old_obs: got none, expected observations of the pretraining tasks (the retention term "
                              "needs them)")
@@ -159,8 +165,7 @@ class Rehearsed(torch.nn.Module):
 
     def __init__(self, policy, old, weight):
         super().__init__()
-        if not math.isfinite(weight) or weight < 0:
-            raise ValueError(f"retention weight: got {weight!r}, expected a finite number >= 0")
+        check_retention(weight, "retention weight")
         if old is None or len(old.get("obs", ())) == 0:
             raise ValueError("old: got no windows, expected windows of the pretraining tasks")
         self.policy, self.old, self.weight = policy, old, float(weight)

@@ -18,9 +18,9 @@ from .settings import MAX_EPISODES, TRAIN_MODES
 from .studies import EXPERIMENTS, RESULTS
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
+# fdp_lite.adapt.STRATEGIES (checked by a test; the CLI does not import torch to list them)
 STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_anchored", "full_distill",
-              "full_replay")  # fdp_lite.adapt.STRATEGIES
-# (checked by a test)
+              "full_replay")
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------

@@ -37,11 +37,11 @@ def check_writable(path, name="out", folder=False):
 
 def _alive(pid):
     try:
-        os.kill(pid, 0)
+        os.kill(pid, 0)  # no signal: only whether it exists (PermissionError: another user's, alive)
     except ProcessLookupError:
         return False
-    except PermissionError:  # another user's process
-        return True
+    except PermissionError:
+        pass
     return True
 
 

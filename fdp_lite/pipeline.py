@@ -12,7 +12,6 @@ not the paper's, which keeps each baseline's original configuration). Demonstrat
 scripted experts (env seeds from 0), cached under build/demos/; evaluation uses other seeds.
 """
 import json
-import math
 import time
 import warnings
 from pathlib import Path
@@ -26,6 +25,7 @@ from .adapt import (
     STRATEGIES,
     Anchored,
     Rehearsed,
+    check_retention,
     most_used,
     pseudo_actions,
     trainable_parameters,
@@ -190,10 +190,11 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     split of the checkpoint's suite) with `strategy` (fdp_lite.adapt.STRATEGIES). `settings` (a
     TrainSettings) defaults to the suite's adaptation budget row `budget` with `demos`
     demonstrations per new task (`Suite.adapt_settings`). The normalizer stays the pretrained one
-    (the frozen parts were trained in its units). "new_module_anchored" reads the observations of
-    `old_demos` demonstrations per pretraining task (no actions) and weighs its retention term by
-    `retention` (λ; fdp_lite.adapt.Anchored). Writes the adapted checkpoint and `<out>.log.json`;
-    returns the log."""
+    (the frozen parts were trained in its units). The strategies that keep the old skills
+    (fdp_lite.adapt.RETAINED) read `old_demos` demonstrations per pretraining task (READS: their
+    observations, and for "full_replay" their actions too) and weigh their retention term by
+    `retention` (λ; fdp_lite.adapt.Anchored, Rehearsed). Writes the adapted checkpoint and
+    `<out>.log.json`; returns the log."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
     if settings is None and (isinstance(demos, bool) or not isinstance(demos, int) or demos < 1):
@@ -216,9 +217,8 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     if strategy in RETAINED and (isinstance(old_demos, bool) or not isinstance(old_demos, int) or old_demos < 1):
         raise ValueError(f"old_demos: got {old_demos!r}, expected an integer >= 1 (old-task demonstrations whose "
                          f"observations the retention term reads)")
-    if strategy in RETAINED and not (isinstance(retention, (int, float)) and math.isfinite(retention)
-                                     and retention >= 0):
-        raise ValueError(f"retention: got {retention!r}, expected a finite number >= 0")
+    if strategy in RETAINED:
+        check_retention(retention)
     if not new_module:
         trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
     out = check_writable(out or build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt")
