@@ -162,7 +162,7 @@ def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkey
 def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
     monkeypatch.setattr(components, "COMPONENTS", (2, 4))
     two_arm_tasks(monkeypatch, components)
-    table = components.reproduce("fast", out=tmp_path / "c.json")
+    table = components.reproduce("fast", out=tmp_path / "c.json", jobs_at_once=1)  # in this process: no pool to start
     assert set(table["rows"]) == {"K=2", "K=2, matched parameters", "K=4"}
     k2, m2 = table["rows"]["K=2"], table["rows"]["K=2, matched parameters"]
     assert k2["params"] < m2["params"] and k2["recipe_change"] == {"components": 2}
@@ -179,8 +179,8 @@ def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
     pytest.importorskip("ray")
     monkeypatch.setattr(recipe, "get_suite", lambda name: dataclasses.replace(suite(name), tasks={"reach": "pretrain"}))
     monkeypatch.setitem(recipe.STUDIES, "arm", {**recipe.ARM, "rows": {"base": {}}, "eval_only": {}})
-    tables = {ex: recipe.reproduce("fast", tmp_path / ex / "r.json", executor=ex, progress=False)
-              for ex in ("local", "ray")}
+    tables = {ex: recipe.reproduce("fast", tmp_path / ex / "r.json", executor=ex, progress=False, jobs_at_once=1)
+              for ex in ("local", "ray")}  # one job: Ray started with one CPU (one worker process)
     strip = {name: {k: v for k, v in row.items() if k not in TIMINGS} for name, row in tables["local"]["rows"].items()}
     assert strip == {name: {k: v for k, v in row.items() if k not in TIMINGS}
                      for name, row in tables["ray"]["rows"].items()}
