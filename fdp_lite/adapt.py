@@ -18,6 +18,18 @@ Strategies (`STRATEGIES`), as in the paper's adaptation study:
   (`Anchored`). Trained on new-task data alone the router also moves weight to the new component on
   old-task states, and the frozen old components no longer decide there: the old skills are lost.
   The term holds the old routing where the old tasks' states are, and leaves the new tasks' free;
+- "new_module_gated" (FDP; beyond the paper): the new module behind a gate instead of a longer router:
+  weights ((1 − g(o)) · w_pre(o), g(o)) with the pretrained router w_pre and every old component
+  frozen, and a small gate network g trained, beside the diffusion loss on the new tasks, towards 1 on
+  new-task observations and 0 on old-task ones (λ · binary cross-entropy, `Gated`): wherever g = 0
+  the old policy is kept exactly (fdp_lite.policies.fdp.GatedRouter);
+- "new_module_paper" (SDP, MoDE, FDP): the paper's "+ New Module" as literally as its text allows.
+  The text says: new components "initialized by copying weights from randomly selected existing
+  modules", and "only ε_new and the new router are updated". It leaves open which router that is:
+  upcycling as the paper cites it (sparse upcycling) starts a new, randomly initialized router, so
+  this strategy does (`fresh_router`, seeded), and copies a component drawn at random (seeded),
+  where "new_module" copies the most used one and keeps the pretrained router with one more output
+  (function-preserving). Everything else (what trains, steps, data) is "new_module"'s;
 - "full_distill" (every kind; beyond the paper): "full" plus λ times the policy's own diffusion loss on
   old-task observations paired with the pretrained policy's actions there (one chunk sampled per
   observation window before training: distillation through the pretrained policy's samples, the same
@@ -39,16 +51,20 @@ import torch
 from .nets import stack_members, take_member
 from .policies import FactorizedDiffusionPolicy, make_policy
 
-STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_anchored", "full_distill", "full_replay")
-RETAINED = ("new_module_anchored", "full_distill", "full_replay")  # the strategies that read old-task data
-# what each of them reads of the old tasks
-READS = {"new_module_anchored": "observations", "full_distill": "observations",
+STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_paper", "new_module_anchored",
+              "new_module_gated", "full_distill", "full_replay")
+# the strategies that read old-task data, and what each reads of the old tasks
+READS = {"new_module_anchored": "observations", "new_module_gated": "observations", "full_distill": "observations",
          "full_replay": "observations and actions"}
+RETAINED = tuple(READS)
+FDP_ONLY = ("new_module_anchored", "new_module_gated")  # retention through FDP's router
 ROUTED = ("fdp", "sdp", "mode")  # the kinds with a router or gates
 
 
-def upcycle(policy, source=0):
+def upcycle(policy, source=0, gated=False):
     """A copy of `policy` with added modules, routed so that the function is (nearly) unchanged.
+    `gated` (FDP, none added yet): the added component behind a gate (GatedRouter: the pretrained
+    router kept as it is, the gate starting at g = 1/2 everywhere), not a router with one more output.
 
     FDP: one more component, a copy of component `source` (an index); the original components
     stay in `policy.components` (config.added_components counts the added ones).
@@ -66,7 +82,26 @@ def upcycle(policy, source=0):
         raise ValueError(f"policy: got router_mode {policy.router.mode!r}, expected 'softmax' or 'raw' "
                          f"(upcycling splits a component's weight in two)")
     c = policy.config
-    new = make_policy("fdp", c.replace(num_components=k + 1, added_components=c.added_components + 1))
+    if gated:
+        if c.added_components or c.gated:
+            raise ValueError(f"gated: got a policy with {c.added_components} added components, expected one with "
+                             f"none (a gate hands its share to one added component)")
+        if policy.router.mode != "softmax":
+            raise ValueError(f"policy: got router_mode {policy.router.mode!r}, expected 'softmax' (a gate shares "
+                             f"out the weights of a softmax router)")
+    new = make_policy("fdp", c.replace(num_components=k + 1, added_components=c.added_components + 1, gated=gated))
+    if gated:  # the pretrained router as the gate's `old` one; the gate network as made
+        state = {name: v for name, v in policy.state_dict().items() if not name.startswith("router.")}
+        state.update({f"router.old.{name}": v for name, v in policy.router.state_dict().items()})
+        state.update({f"router.gate.{name}": v for name, v in new.router.gate.state_dict().items()})
+        with torch.no_grad():
+            state["router.gate.2.weight"] = torch.zeros_like(state["router.gate.2.weight"])
+            state["router.gate.2.bias"] = torch.zeros_like(state["router.gate.2.bias"])
+        state.update({f"added.{name}": v for name, v in stack_members([take_member(policy.components, source)])
+                     .state_dict().items()})
+        new.load_state_dict(state)
+        new.extra = dict(getattr(policy, "extra", {}))
+        return new.to(policy.device).eval()
     state = {name: v for name, v in policy.state_dict().items() if not name.startswith(("added.", "router.net.2."))}
     singles = [take_member(policy.added, i) for i in range(policy.added.members)] if policy.added is not None else []
     copied = take_member(*_member_of(policy, source))
@@ -94,9 +129,14 @@ def trainable_parameters(policy, strategy):
     if kind not in ROUTED:
         raise ValueError(f"strategy: got {strategy!r} for a {kind!r} policy, expected 'full' (a {kind!r} policy has "
                          f"no router)")
-    if strategy == "new_module_anchored" and kind != "fdp":
-        raise ValueError(f"strategy: got 'new_module_anchored' for a {kind!r} policy, expected an FDP policy (the "
-                         f"retention term holds FDP's router)")
+    if strategy in FDP_ONLY and kind != "fdp":
+        raise ValueError(f"strategy: got {strategy!r} for a {kind!r} policy, expected an FDP policy (its retention "
+                         f"works through FDP's router)")
+    if strategy == "new_module_gated":
+        if not policy.config.gated:
+            raise ValueError("strategy: got 'new_module_gated' for an FDP without a gate, expected a policy after "
+                             "fdp_lite.adapt.upcycle(policy, source, gated=True)")
+        return list(policy.added.parameters()) + list(policy.router.gate.parameters())
     if strategy.startswith("new_module"):
         if kind == "fdp" and policy.added is not None:
             return list(policy.added.parameters()) + list(policy.router.parameters())
@@ -155,6 +195,65 @@ class Anchored(torch.nn.Module):
         loss = self.policy.compute_loss(batch, generator)
         rows = torch.randint(0, len(self.old_obs), (batch["obs"].shape[0],), generator=generator)
         return loss + self.weight * retention_loss(self.policy.weights(self.old_obs[rows]), self.old_weights[rows])
+
+
+def gate_loss(new_gate, old_gate):
+    """λ's term of "new_module_gated": the binary cross-entropy of the gate g towards 1 on new-task
+    observations (`new_gate`, (B,)) and towards 0 on old-task ones (`old_gate`, (B,)), the mean of the two."""
+    eps = 1e-6
+    return -0.5 * (torch.log(new_gate.clamp(eps, 1)).mean() + torch.log((1 - old_gate).clamp(eps, 1)).mean())
+
+
+class Gated(torch.nn.Module):
+    """What "new_module_gated" trains: `policy`'s (a gated FDP's) loss on a new-task batch, plus `weight`
+    (λ) times `gate_loss` of its gate on that batch's observations and on a batch of old-task
+    observations `old_obs` (N, To, Do), drawn with the training generator. `.policy` is the adapted policy."""
+
+    def __init__(self, policy, old_obs, weight):
+        super().__init__()
+        check_retention(weight, "retention weight")
+        if not getattr(policy.config, "gated", False):
+            raise ValueError("policy: got an FDP without a gate, expected one after fdp_lite.adapt.upcycle(..., "
+                             "gated=True)")
+        if old_obs is None or len(old_obs) == 0:
+            raise ValueError("old_obs: got none, expected observations of the pretraining tasks (the gate's term "
+                             "needs them)")
+        self.policy, self.weight = policy, float(weight)
+        self.old_obs = policy.check_obs(torch.as_tensor(old_obs, dtype=torch.float32), "old_obs")
+
+    def gate(self, obs):
+        return self.policy.router.gate_probability(self.policy.features(self.policy.check_obs(obs)))
+
+    def compute_loss(self, batch, generator=None):
+        loss = self.policy.compute_loss(batch, generator)
+        rows = torch.randint(0, len(self.old_obs), (batch["obs"].shape[0],), generator=generator)
+        return loss + self.weight * gate_loss(self.gate(batch["obs"]), self.gate(self.old_obs[rows]))
+
+
+def fresh_router(policy, seed=0):
+    """`policy` (an FDP) with its router's weights drawn anew (PyTorch's default initialisation, under
+    `seed`), the temperature reset: what "new_module_paper" trains from. In place; returns `policy`."""
+    if getattr(policy, "kind", None) != "fdp":
+        return policy  # SDP / MoDE: their gates are kept (extended by upcycling), as the paper's MoE baselines do
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        for m in policy.router.modules():
+            if isinstance(m, torch.nn.Linear):
+                m.reset_parameters()
+    if getattr(policy.router, "temperature", None) is not None:
+        with torch.no_grad():
+            policy.router.temperature.zero_()
+    return policy
+
+
+def random_source(policy, seed=0):
+    """What "new_module_paper" copies: a component (FDP) drawn uniformly under `seed`, or for SDP /
+    MoDE two distinct experts per MoE layer."""
+    g = torch.Generator().manual_seed(seed)
+    if policy.kind == "fdp":
+        return int(torch.randint(0, policy.num_components, (1,), generator=g))
+    e = policy.config.num_experts
+    return [tuple(int(j) for j in torch.randperm(e, generator=g)[:2]) for _ in policy.denoiser.gates]
 
 
 class Rehearsed(torch.nn.Module):

@@ -19,8 +19,8 @@ from .studies import EXPERIMENTS, RESULTS
 
 POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 # fdp_lite.adapt.STRATEGIES (checked by a test; the CLI does not import torch to list them)
-STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_anchored", "full_distill",
-              "full_replay")
+STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_paper", "new_module_anchored",
+              "new_module_gated", "full_distill", "full_replay")
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------
@@ -136,12 +136,12 @@ def build_parser():
                    help="comma-separated task names (default: the suite's held-out split; arm: cube-blue,place-high)")
     p.add_argument("--demos", type=at_least(1), default=10, help="demonstrations per task")
     p.add_argument("--old-demos", type=at_least(1), default=None,
-                   help="new_module_anchored, full_distill, full_replay: demonstrations per pretraining task the "
-                        "retention term reads (observations only, but for full_replay; default "
+                   help="new_module_anchored, new_module_gated, full_distill, full_replay: demonstrations per "
+                        "pretraining task the retention term reads (observations only, but for full_replay; default "
                         "fdp_lite.pipeline.OLD_DEMOS)")
     p.add_argument("--retention", type=float, default=None,
-                   help="new_module_anchored, full_distill, full_replay: the retention term's weight λ (default "
-                        "fdp_lite.pipeline.RETENTION)")
+                   help="new_module_anchored, new_module_gated, full_distill, full_replay: the retention term's "
+                        "weight λ (default fdp_lite.pipeline.RETENTION)")
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seed", type=at_least(0), default=0)
     p.add_argument("--out", default=None,

@@ -20,14 +20,18 @@ import numpy as np
 import torch
 
 from .adapt import (
+    FDP_ONLY,
     READS,
     RETAINED,
     STRATEGIES,
     Anchored,
+    Gated,
     Rehearsed,
     check_retention,
+    fresh_router,
     most_used,
     pseudo_actions,
+    random_source,
     trainable_parameters,
     upcycle,
 )
@@ -211,9 +215,9 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     if new_module and policy.kind not in ("fdp", "sdp", "mode"):
         raise ValueError(f"strategy: got {strategy!r} for a {policy.kind!r} checkpoint, expected an FDP, SDP or "
                          f"MoDE checkpoint (a {policy.kind!r} policy has no components or experts to add to)")
-    if strategy == "new_module_anchored" and policy.kind != "fdp":
+    if strategy in FDP_ONLY and policy.kind != "fdp":
         raise ValueError(f"strategy: got {strategy!r} for a {policy.kind!r} checkpoint, expected an FDP checkpoint "
-                         f"(its retention term holds FDP's router)")
+                         f"(its retention works through FDP's router)")
     if strategy in RETAINED and (isinstance(old_demos, bool) or not isinstance(old_demos, int) or old_demos < 1):
         raise ValueError(f"old_demos: got {old_demos!r}, expected an integer >= 1 (old-task demonstrations whose "
                          f"observations the retention term reads)")
@@ -228,15 +232,20 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
                                                                                           settle)]))
     data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
     source, objective, old_data, pretrained = None, None, None, policy  # pretrained: before upcycling
-    if new_module:
+    if strategy == "new_module_paper":  # a random component copied, a new router (fdp_lite.adapt)
+        source = random_source(policy, seed)
+        policy = fresh_router(upcycle(policy, source), seed)
+    elif new_module:
         source = most_used(policy, data.gather(torch.arange(len(data)))["obs"])
-        policy = upcycle(policy, source)
+        policy = upcycle(policy, source, gated=strategy == "new_module_gated")
     if strategy in RETAINED:  # the old tasks' windows: their observations, and their actions for replay only
         old = concat([load_demos(p) for p in demo_paths(pretrained_on, old_demos, None, progress, settle)])
         windows = SequenceDataset(old, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
         old_batch = windows.gather(torch.arange(len(windows)))
         if strategy == "new_module_anchored":
             objective = Anchored(policy, pretrained, old_batch["obs"], retention)
+        elif strategy == "new_module_gated":
+            objective = Gated(policy, old_batch["obs"], retention)
         else:
             if strategy == "full_distill":  # the demonstrations' actions replaced: never trained on
                 old_batch["action"] = pseudo_actions(policy, old_batch["obs"], seed)  # still the pretrained weights

@@ -5,7 +5,10 @@ import torch
 from fdp_lite.adapt import (
     STRATEGIES,
     Anchored,
+    Gated,
     Rehearsed,
+    fresh_router,
+    gate_loss,
     most_used,
     pseudo_actions,
     retention_loss,
@@ -131,12 +134,16 @@ def test_strategies_choose_their_parameters():
     gates = n(sdp.denoiser.gates.parameters())
     assert n(trainable_parameters(sdp, "router")) == gates
     assert n(trainable_parameters(sdp, "router_encoder")) == gates + n(sdp.denoiser.film.parameters())
-    assert set(STRATEGIES) == {"full", "router", "router_encoder", "new_module", "new_module_anchored", "full_distill",
-                               "full_replay"}
+    assert set(STRATEGIES) == {"full", "router", "router_encoder", "new_module", "new_module_paper",
+                               "new_module_anchored", "new_module_gated", "full_distill", "full_replay"}
     assert trainable_parameters(fdp, "full_distill") == trainable_parameters(fdp, "full_replay") == list(
         fdp.parameters())
     up = upcycle(fdp, 0)
     assert trainable_parameters(up, "new_module_anchored") == trainable_parameters(up, "new_module")
+    assert trainable_parameters(up, "new_module_paper") == trainable_parameters(up, "new_module")
+    gated = upcycle(fdp, 1, gated=True)
+    assert n(trainable_parameters(gated, "new_module_gated")) == n(gated.added.parameters()) + n(
+        gated.router.gate.parameters())  # not the pretrained router
 
 
 def test_bad_adaptation_requests_are_clear_errors():
@@ -217,3 +224,66 @@ def test_rehearsal_adds_the_weighted_loss_of_the_old_windows():
         Rehearsed(dp, old, -0.5)
     with pytest.raises(ValueError, match=r"old: got no windows"):
         Rehearsed(dp, {"obs": torch.zeros(0, 2, 5), "action": torch.zeros(0, 16, 3)}, 1.0)
+
+
+def test_a_gated_fdp_is_the_pretrained_policy_where_the_gate_is_shut(tmp_path):
+    """upcycle(gated=True): weights ((1 − g) w_pre, g), the pretrained router kept as it is; with g = 0 the
+    composed noise is the pretrained policy's exactly, and the gate goes through a checkpoint."""
+    fdp = trained_fdp()
+    gated = upcycle(fdp, 1, gated=True)
+    o = obs(8, seed=2)
+    w, w_pre = gated.weights(o), fdp.weights(o)
+    assert torch.allclose(w[:, :3], 0.5 * w_pre, atol=1e-6) and torch.allclose(w[:, 3], torch.full((8,), 0.5))
+    with torch.no_grad():
+        gated.router.gate[2].bias.fill_(-60.0)  # g = sigmoid(-60): shut
+    x, t = torch.randn(8, 16, 3), torch.randint(0, 100, (8,))
+    assert torch.allclose(gated.eps_fn(gated.features(o))(x, t), fdp.eps_fn(fdp.features(o))(x, t), atol=1e-6)
+    save_checkpoint(tmp_path / "g.pt", gated, extra={})
+    again = load_checkpoint(tmp_path / "g.pt")
+    assert again.config.gated and torch.equal(again.weights(o), gated.weights(o))
+    with pytest.raises(ValueError, match=r"gated: got a policy with 1 added components, expected one with none"):
+        upcycle(upcycle(fdp, 0), 0, gated=True)
+
+
+def test_the_gate_learns_to_open_on_new_tasks_and_stay_shut_on_old_ones():
+    old_obs, new_shift = obs(64, seed=5), torch.tensor([4.0, -4.0, 4.0, 0.0, 0.0])
+    gated = upcycle(trained_fdp(), 0, gated=True)
+    new_batches = lambda g: {"obs": torch.randn(16, 2, 5, generator=g) + new_shift,  # noqa: E731
+                             "action": torch.rand(16, 16, 3, generator=g) * 2 - 1}
+    model = Gated(gated, old_obs, 1.0)
+    fit(model, new_batches, 200, lr=3e-3, params=trainable_parameters(gated, "new_module_gated"), progress=False)
+    with torch.no_grad():
+        g_old, g_new = model.gate(old_obs), model.gate(obs(64, seed=6) + new_shift)
+    assert g_old.mean() < 0.2 and g_new.mean() > 0.8, (g_old.mean(), g_new.mean())  # from 0.5 and 0.5
+    # the loss by hand: binary cross-entropy towards 1 on new observations, 0 on old ones
+    a, b = torch.tensor([0.9, 0.6]), torch.tensor([0.2, 0.1])
+    by_hand = -0.5 * ((torch.log(a[0]) + torch.log(a[1])) / 2 + (torch.log(1 - b[0]) + torch.log(1 - b[1])) / 2)
+    assert torch.allclose(gate_loss(a, b), by_hand)
+
+
+def test_bad_gate_requests_are_clear_errors():
+    fdp = trained_fdp()
+    with pytest.raises(ValueError, match=r"strategy: got 'new_module_gated' for a 'dp' policy, expected 'full'"):
+        trainable_parameters(make_policy("dp", CFG), "new_module_gated")
+    with pytest.raises(ValueError, match=r"strategy: got 'new_module_gated' for an FDP without a gate"):
+        trainable_parameters(upcycle(fdp, 0), "new_module_gated")
+    with pytest.raises(ValueError, match=r"policy: got an FDP without a gate"):
+        Gated(upcycle(fdp, 0), obs(), 1.0)
+    with pytest.raises(ValueError, match=r"old_obs: got none, expected observations of the pretraining tasks"):
+        Gated(upcycle(fdp, 0, gated=True), torch.zeros(0, 2, 5), 1.0)
+    with pytest.raises(ValueError, match=r"retention weight: got -1.0, expected a finite number >= 0"):
+        Gated(upcycle(fdp, 0, gated=True), obs(), -1.0)
+    with pytest.raises(ValueError, match=r"gated: got True with added_components=0"):
+        CFG.replace(gated=True)
+
+
+def test_the_papers_new_module_starts_from_a_new_router():
+    """"new_module_paper": a seeded random component copied, and a router drawn anew (seeded): unlike
+    "new_module", the upcycled policy no longer routes as the pretrained one."""
+    fdp = trained_fdp()
+    o = obs(8, seed=3)
+    a, b = fresh_router(upcycle(fdp, 0), seed=4), fresh_router(upcycle(fdp, 0), seed=4)
+    assert torch.equal(a.weights(o), b.weights(o))  # seeded
+    kept = upcycle(fdp, 0).weights(o)
+    assert not torch.allclose(a.weights(o), kept, atol=1e-3)
+    assert torch.allclose(upcycle(fdp, 0).weights(o)[:, 1:3], fdp.weights(o)[:, 1:3], atol=1e-6)

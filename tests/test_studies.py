@@ -401,8 +401,9 @@ def test_retention_tuning_plans_each_weight_on_validation_seeds(tmp_path, monkey
     planned = {}
     monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
     table = retention_tuning.reproduce("course", tmp_path / "results" / "rt.json", progress=False)
-    assert {j.retention for j in planned.values()} == set(retention_tuning.RETENTIONS)
+    assert sorted((j.strategy, j.retention) for j in planned.values()) == sorted(
+        (s, w) for s, weights in retention_tuning.RETENTIONS.items() for w in weights)
     assert {(j.strategy, j.eval_seed, j.old_demos, j.settings.demos) for j in planned.values()} == {
-        ("new_module_anchored", VAL_SEED, OLD_DEMOS, 10)}
+        (s, VAL_SEED, OLD_DEMOS, 10) for s in ("new_module_anchored", "new_module_gated")}
     assert all(("stack", OLD_DEMOS, 8) in j.demos() for j in planned.values())  # the old tasks' observations
-    assert table["old_data"] == {"demos_per_task": OLD_DEMOS, "reads": "observations"} and "choice" not in table
+    assert table["old_data"] == {"demos_per_task": OLD_DEMOS, "reads": "observations"} and table["choice"] == {}

@@ -37,6 +37,7 @@ class PolicyConfig:
     num_components: int = 4
     added_components: int = 0  # of the K, how many were added by upcycling (fdp_lite.adapt): a network of their own
     router_mode: str = "softmax"
+    gated: bool = False  # the last (added) component is gated: fdp_lite.policies.fdp.GatedRouter
     router_hidden: int = 256
     learn_temperature: bool = True
     # MoE baselines (SDP-style, MoDE-style)
@@ -70,6 +71,11 @@ class PolicyConfig:
                 not 0 <= self.added_experts < self.num_experts:
             raise ValueError(f"added_experts: got {self.added_experts!r}, expected an integer in "
                              f"[0, num_experts={self.num_experts})")
+        if not isinstance(self.gated, bool) or self.gated and (self.added_components != 1 or
+                                                                self.router_mode != "softmax"):
+            raise ValueError(f"gated: got {self.gated!r} with added_components={self.added_components}, router_mode="
+                             f"{self.router_mode!r}, expected False, or True with one added component and a "
+                             f"softmax router (fdp_lite.adapt.upcycle(gated=True))")
         if self.router_mode not in ROUTER_MODES:
             raise ValueError(f"router_mode: got {self.router_mode!r}, expected one of {ROUTER_MODES}")
         if self.net not in NETS:

@@ -52,6 +52,37 @@ class Router(nn.Module):
         return w if mask is None else w * mask
 
 
+class GatedRouter(nn.Module):
+    """The router of an FDP adapted with a gate (fdp_lite.adapt.upcycle(gated=True)): weights
+    ((1 − g(o)) · w_old(o), g(o)) for the K − 1 old components and the added one, where `old` is the
+    pretrained router (kept frozen) and g(o) = sigmoid(gate(o)) a small MLP of its own. Wherever
+    g(o) = 0 the policy is exactly the pretrained one. Weights sum to 1 (the old router is softmax)."""
+
+    mode = "softmax"
+
+    def __init__(self, in_dim, num_components, hidden=256, learn_temperature=True):
+        super().__init__()
+        self.num_components = num_components
+        self.old = Router(in_dim, num_components - 1, hidden, "softmax", learn_temperature)
+        self.gate = nn.Sequential(nn.Linear(in_dim, hidden), nn.Mish(), nn.Linear(hidden, 1))
+
+    def gate_probability(self, features):
+        """g(o): (B,), the added component's share."""
+        return torch.sigmoid(self.gate(features)).squeeze(-1)
+
+    def forward(self, features, mask=None):
+        g = self.gate_probability(features)[:, None]
+        w = torch.cat([(1 - g) * self.old(features), g], -1)
+        if mask is None:
+            return w
+        mask = torch.as_tensor(mask, dtype=torch.bool, device=w.device)
+        if mask.shape != (self.num_components,) or not mask.any():
+            raise ValueError(f"mask: got {tuple(mask.tolist())}, expected K={self.num_components} booleans with at "
+                             f"least one True")
+        w = w * mask
+        return w / w.sum(-1, keepdim=True).clamp_min(1e-12)
+
+
 class FactorizedDiffusionPolicy(Policy):
     kind = "fdp"
 
@@ -61,7 +92,10 @@ class FactorizedDiffusionPolicy(Policy):
         self.components = self.make_denoiser(members=c.num_components - c.added_components)
         # components added by upcycling are a network of their own, so the original ones can stay frozen
         self.added = self.make_denoiser(members=c.added_components) if c.added_components else None
-        self.router = Router(self.cond_dim, c.num_components, c.router_hidden, c.router_mode, c.learn_temperature)
+        if c.gated:
+            self.router = GatedRouter(self.cond_dim, c.num_components, c.router_hidden, c.learn_temperature)
+        else:
+            self.router = Router(self.cond_dim, c.num_components, c.router_hidden, c.router_mode, c.learn_temperature)
 
     @property
     def num_components(self):
