@@ -150,10 +150,18 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
 
 def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adapt_tuning, "STUDY", {**adapt_tuning.STUDY, "strategies": (("fdp", "router"),)})
+    monkeypatch.setattr(adapt_tuning, "OWN", {**adapt_tuning.OWN, "strategies": (("fdp", "new_module_gated"),)})
+    monkeypatch.setattr(adapt_tuning, "RETENTION_OF", {"new_module_gated": 3.0})
+    two_old = {"reach": "pretrain", "stack": "pretrain", "cube-blue": "adapt", "place-high": "adapt"}
+    monkeypatch.setattr(adapt_tuning, "get_suite", lambda name: dataclasses.replace(suite(name), tasks=two_old))
     out = tmp_path / "tune.json"
     assert main(["reproduce", "arm-adapt-tuning", "--budget", "fast", "--out", str(out), "--jobs", "1"]) == 0
     table = json.loads(out.read_text())
-    assert len(table["rows"]) == 2 and table["choice"] in [{"steps": 10, "lr": lr} for lr in (1e-4, 1e-3)]
+    assert len(table["rows"]) == 4 and table["choice"] in [{"steps": 10, "lr": lr} for lr in (1e-4, 1e-3)]
+    own = table["choice_by_strategy"]["fdp/new_module_gated"]  # its own setting, on both axes
+    assert {"steps": own["steps"], "lr": own["lr"]} in adapt_tuning.OWN_FAST["settings"]
+    gated = [r for r in table["rows"].values() if r["strategy"] == "new_module_gated"]
+    assert all(r["retention"] == 3.0 and r["per_seed"][0]["old_data"]["retention"] == 3.0 for r in gated)
     assert "50000" in table["validation"] and table["command"].startswith("python -m fdp_lite reproduce")
     printed = capsys.readouterr().out
     assert "fdp/router/steps 10/lr 0.001" in printed and "choice: {" in printed
