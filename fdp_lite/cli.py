@@ -394,7 +394,7 @@ def adapt_command(args):
     torch.set_num_threads(args.threads)
     s = check_suite(args.suite, args.tasks) if args.tasks else suite(args.suite)
     log = adapt_policy(args.checkpoint, args.strategy, args.tasks or s.task_names("adapt"), args.budget, args.seed,
-                       args.out, settings=s.adapt_settings(args.budget, args.demos, mode=args.train_mode),
+                       args.out, demos=args.demos, mode=args.train_mode,
                        **{k: v for k, v in (("old_demos", args.old_demos), ("retention", args.retention))
                           if v is not None})
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None

@@ -189,15 +189,17 @@ def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, ba
 
 
 def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=None, progress=True, settings=None,
-                 demos=10, old_demos=OLD_DEMOS, retention=RETENTION):
+                 demos=10, old_demos=OLD_DEMOS, retention=None, mode="auto"):
     """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
     split of the checkpoint's suite) with `strategy` (fdp_lite.adapt.STRATEGIES). `settings` (a
     TrainSettings) defaults to the suite's adaptation budget row `budget` with `demos`
-    demonstrations per new task (`Suite.adapt_settings`). The normalizer stays the pretrained one
+    demonstrations per new task, or the strategy's own steps and lr there (`Suite.adapt_settings`),
+    trained in `mode` (fdp_lite.train.TRAIN_MODES). The normalizer stays the pretrained one
     (the frozen parts were trained in its units). The strategies that keep the old skills
     (fdp_lite.adapt.RETAINED) read `old_demos` demonstrations per pretraining task (READS: their
     observations, and for "full_replay" their actions too) and weigh their retention term by
-    `retention` (λ; fdp_lite.adapt.Anchored, Rehearsed). Writes the adapted checkpoint and
+    `retention` (λ; fdp_lite.adapt.Anchored, Gated, Rehearsed; None: the suite's choice for the
+    strategy, `Suite.retention_of`, else RETENTION). Writes the adapted checkpoint and
     `<out>.log.json`; returns the log."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: got {strategy!r}, expected one of {', '.join(STRATEGIES)}")
@@ -205,7 +207,7 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
         raise ValueError(f"demos: got {demos!r}, expected an integer >= 1")
     policy = load_checkpoint(checkpoint)
     suite, pretrained_on = pretrained_suite(policy, checkpoint)
-    s = settings or suite.adapt_settings(budget, demos)
+    s = settings or suite.adapt_settings(budget, demos, policy.kind, strategy, mode=mode)
     task_suite, names = resolve(suite.task_names("adapt") if tasks is None else tasks)
     if task_suite is not suite:
         raise ValueError(f"checkpoint {checkpoint}: got a policy trained on the {suite.title} suite "
@@ -222,7 +224,7 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
         raise ValueError(f"old_demos: got {old_demos!r}, expected an integer >= 1 (old-task demonstrations whose "
                          f"observations the retention term reads)")
     if strategy in RETAINED:
-        check_retention(retention)
+        retention = check_retention(suite.retention_of(strategy, RETENTION) if retention is None else retention)
     if not new_module:
         trainable_parameters(policy, strategy)  # a strategy the policy cannot take fails here, before any work
     out = check_writable(out or build_dir("checkpoints") / f"adapt_{policy.kind}_{strategy}_s{seed}.pt")

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fdp_lite import studies
@@ -108,6 +109,7 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
 
 def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adaptation, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
+    monkeypatch.setattr(adaptation, "REPEATED", {("dp", "full")})  # two adaptation runs of the checkpoint
     two_old = {"reach": "pretrain", "stack": "pretrain", "cube-blue": "adapt", "place-high": "adapt"}
     monkeypatch.setattr(adaptation, "get_suite", lambda name: dataclasses.replace(suite(name), tasks=two_old))
     out = tmp_path / "adapt.json"
@@ -115,14 +117,39 @@ def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, cap
     assert set(table["rows"]) == {"dp/full/3", "fdp/new_module/3"} and set(table["pretrained"]) == {"dp"}
     full, new = table["rows"]["dp/full/3"], table["rows"]["fdp/new_module/3"]
     assert new["trainable_params"] < new["params"] and full["trainable_params"] == full["params"]
-    for r in (full, new, table["pretrained"]["dp"]):
+    assert [(e["seed"], e.get("run", 0), e.get("adapt_seed", 0)) for e in full["per_seed"]] == [(0, 0, 0), (0, 1, 100)]
+    assert full["runs"]["new"]["runs"] == 2 and new["runs"]["new"]["runs"] == 1 and "retention" in full["runs"]
+    for r, episodes in ((full, 4), (new, 2), (table["pretrained"]["dp"], 2)):  # pooled over the runs
         assert set(r["new_tasks"]) == {"cube-blue", "place-high"} and set(r["old_tasks"]) == {"reach", "stack"}
-        assert all(v["episodes"] == 2 and 0 <= v["ci95_pooled"][0] <= v["success_rate"] <= v["ci95_pooled"][1]
+        assert all(v["episodes"] == episodes and 0 <= v["ci95_pooled"][0] <= v["success_rate"] <= v["ci95_pooled"][1]
                    for v in [*r["new_tasks"].values(), *r["old_tasks"].values()])
     assert json.loads(out.read_text())["rows"] == table["rows"]
     capsys.readouterr()
     again = adaptation.reproduce("fast", seeds=1, out=out, jobs_at_once=1)
     assert "0 jobs to run" in capsys.readouterr().out and again["rows"] == table["rows"]
+
+
+def test_adaptation_statistics_are_across_runs_and_paired_by_run():
+    def entry(seed, run, new, old):
+        tasks = lambda rates: {f"t{i}": {"success_rate": x} for i, x in enumerate(rates)}  # noqa: E731
+        return {"seed": seed, "run": run, "new": {"tasks": tasks(new)}, "old": {"tasks": tasks(old)}}
+
+    data = {"demos_per_task": [10], "pretrained": {"fdp": {"kind": "fdp", "per_seed": [
+        entry(0, 0, [0, 0], [1.0, 0.8]), entry(1, 0, [0, 0], [0.8, 0.8])]}}, "rows": {
+        "fdp/new_module_anchored/10": {"kind": "fdp", "strategy": "new_module_anchored", "per_seed": [
+            entry(0, 0, [0.2, 0.8], [0.9, 0.9]), entry(0, 1, [0.4, 0.8], [0.9, 0.7]),
+            entry(1, 0, [0.0, 1.0], [0.8, 0.8])]},
+        "fdp/new_module/10": {"kind": "fdp", "strategy": "new_module", "per_seed": [
+            entry(0, 0, [0.2, 0.6], [0.3, 0.3]), entry(0, 1, [0.2, 0.8], [0.5, 0.3]),
+            entry(1, 0, [0.2, 0.6], [0.2, 0.2])]}}}
+    adaptation.add_statistics(data)
+    runs = data["rows"]["fdp/new_module_anchored/10"]["runs"]
+    assert runs["new"]["mean"] == pytest.approx(np.mean([0.5, 0.6, 0.5])) and runs["new"]["runs"] == 3
+    assert runs["retention"]["mean"] == pytest.approx(np.mean([0.9 / 0.9, 0.8 / 0.9, 0.8 / 0.8]))
+    assert runs["t0"]["mean"] == pytest.approx(0.2)  # per new task
+    d = data["paired"]["fdp/new_module_anchored - fdp/new_module (10 demos)"]
+    assert d["old"]["mean"] == pytest.approx(np.mean([0.6, 0.4, 0.6])) and d["old"]["runs"] == 3
+    assert d["new"]["mean"] == pytest.approx(np.mean([0.1, 0.1, 0.1])) and d["new"]["high"] == pytest.approx(0.1)
 
 
 def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
@@ -140,7 +167,8 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     adaptation.reproduce("course", 2, tmp_path / "results" / "metaworld_adaptation.json", "metaworld", pretrained,
                          progress=False)
     adapted = [j for j in planned.values() if j.strategy]
-    assert len(adapted) == 2 * 13 and len(planned) == 2 * (13 + 4)
+    per_seed = sum(len(kinds) for kinds in adaptation.KINDS.values()) + len(adaptation.REPEATED)  # 22 rows, 9 twice
+    assert per_seed == 31 and len(adapted) == 2 * per_seed and len(planned) == 2 * (per_seed + 4)
     assert {j.settings.demos for j in adapted} == {10} and {j.episodes for j in planned.values()} == {60}
     assert {j.old_episodes for j in planned.values()} == {20} and {j.settings.steps for j in adapted} == {1000}
     assert {j.new_tasks for j in planned.values()} == {("door-close", "drawer-close", "disassemble", "window-open")}
@@ -151,9 +179,9 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
 def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adapt_tuning, "STUDY", {**adapt_tuning.STUDY, "strategies": (("fdp", "router"),)})
     monkeypatch.setattr(adapt_tuning, "OWN", {**adapt_tuning.OWN, "strategies": (("fdp", "new_module_gated"),)})
-    monkeypatch.setattr(adapt_tuning, "RETENTION_OF", {"new_module_gated": 3.0})
     two_old = {"reach": "pretrain", "stack": "pretrain", "cube-blue": "adapt", "place-high": "adapt"}
-    monkeypatch.setattr(adapt_tuning, "get_suite", lambda name: dataclasses.replace(suite(name), tasks=two_old))
+    monkeypatch.setattr(adapt_tuning, "get_suite", lambda name: dataclasses.replace(
+        suite(name), tasks=two_old, retention={"new_module_gated": 3.0}))
     out = tmp_path / "tune.json"
     assert main(["reproduce", "arm-adapt-tuning", "--budget", "fast", "--out", str(out), "--jobs", "1"]) == 0
     table = json.loads(out.read_text())

@@ -50,6 +50,12 @@ ADAPT_BUDGET = {
     "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
 }
 
+# The retention weight λ of FDP's retaining new modules (fdp_lite.adapt), chosen on validation seeds
+# by `reproduce arm-retention-tuning` (data/results/arm_retention_tuning.json): anchored λ = 1 (new
+# 0.525, old 0.975; λ 0.1 and 10 lower on the new tasks, λ 0 loses the old ones: 0.375); gated λ = 0.1
+# (old 1.00 at each of 0.1, 1, 10; new 0.45, 0.45, 0.425: the smaller of the tied two)
+RETENTION = {"new_module_anchored": 1.0, "new_module_gated": 0.1}
+
 # The adaptation study (`reproduce arm-adaptation`): demonstrations per new task, evaluation
 # episodes per new task and per old task (the old tasks' forgetting, beyond the paper)
 ADAPTATION = {"fast": dict(demos=(3,), episodes=2, old_episodes=2),
@@ -95,5 +101,5 @@ ARM = ArmSuite(
     name="arm", title="arm", tasks={name: spec.split for name, spec in TASKS.items()}, obs_dim=OBS_DIM,
     action_spaces=dict(ACTION_SPACES), recipe=RECIPE, recipe_reason=RECIPE_REASON,
     recipe_actions=("joint_abs", "joint_rel", "ee_abs", "ee_rel"), budget=BUDGET, adapt_budget=ADAPT_BUDGET,
-    adaptation=ADAPTATION, multitask="one policy for the 4 pretraining arm tasks, no task id",
+    adaptation=ADAPTATION, retention=RETENTION, multitask="one policy for the 4 pretraining arm tasks, no task id",
     camera=((0.75, -0.85, 0.6), (0.0, 0.0, 0.0)))

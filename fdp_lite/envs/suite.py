@@ -40,6 +40,8 @@ class Suite:
     adaptation: dict                # budget -> demos per new task (tuple), episodes per new task, per old task
     multitask: str                  # what the multitask comparison trains
     camera: tuple = ((1.2, -1.2, 0.9), (0.0, 0.0, 0.0))  # a replay's camera position and the point it looks at
+    adapt_own: dict = None          # budget -> {"<kind>/<strategy>": steps, lr}: a strategy's own adaptation setting
+    retention: dict = None          # strategy -> its retention weight λ, as the suite's retention tuning chose
     collect_until: bool = False     # collect: try until `episodes` successes (else exactly `episodes` tries)
     videos: bool = True             # whether the evaluator can record its episodes as videos (env.render)
 
@@ -77,11 +79,17 @@ class Suite:
         return TrainSettings(**{"demos": b["demos"], "steps": b["steps"], "batch": b["batch"],
                                 "val_points": b["val_points"], **changes})
 
-    def adapt_settings(self, budget, demos, **changes):
-        """The TrainSettings of adapting with `demos` demonstrations per new task, budget row `budget`."""
+    def adapt_settings(self, budget, demos, kind=None, strategy=None, **changes):
+        """The TrainSettings of adapting with `demos` demonstrations per new task, budget row `budget`;
+        a (kind, strategy) with a setting of its own at that budget (`adapt_own`) gets its steps and lr."""
         b = row(self.adapt_budget, budget)
+        own = (self.adapt_own or {}).get(budget, {}).get(f"{kind}/{strategy}", {})
         return TrainSettings(**{"demos": demos, "steps": b["steps"], "batch": b["batch"], "lr": b["lr"],
-                                "val_points": b["val_points"], **changes})
+                                "val_points": b["val_points"], **own, **changes})
+
+    def retention_of(self, strategy, default=None):
+        """The retention weight λ `strategy` adapts with on this suite (its `retention` row), else `default`."""
+        return (self.retention or {}).get(strategy, default)
 
     def eval_episodes(self, budget):
         return row(self.budget, budget)["eval_episodes"]

@@ -7,7 +7,8 @@ rate of each suite's adaptation budget (`Suite.adapt_budget`). Resumable like th
 The strategies that keep the old skills (fdp_lite.adapt.RETAINED; declared after the shared choice,
 before their own first result) get a setting of their own, `choice_by_strategy`: the one of OWN with
 the best validation success averaged over the two axes (the new tasks' mean and the old tasks'
-mean; ties: the fewer steps), at the retention weight λ the retention tuning chose (RETENTION_OF).
+mean; ties: the fewer steps), at the retention weight λ the retention tuning chose (`Suite.retention`;
+1, declared and not tuned, for the full fine-tunings).
 OWN drops the shared grid's lr 1e-4 (last or near it for every strategy there) and 3000 steps (the
 full fine-tunings with an old batch beside the new one would train for over 2 minutes), and adds
 lr 3e-3 and 2000 steps.
@@ -16,9 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..adapt import RETAINED
 from ..envs import suite as get_suite
 from ..paths import REPO, repo_relative
-from ..pipeline import EVAL_SEED, OLD_DEMOS, VAL_SEED
+from ..pipeline import EVAL_SEED, OLD_DEMOS, RETENTION, VAL_SEED
 from .adaptation import pretrained_checkpoint, run_entries, same, summarize_row
 from .jobs import AdaptJob
 from .table import ResultsTable
@@ -34,9 +36,7 @@ OWN = {"strategies": (("fdp", "new_module_anchored"), ("fdp", "new_module_gated"
                       ("dp", "full_distill"), ("fdp", "full_replay"), ("dp", "full_replay")),
        "settings": [dict(steps=1000, lr=1e-3), dict(steps=1000, lr=3e-3), dict(steps=2000, lr=1e-3)]}
 OWN_FAST = dict(settings=[dict(steps=10, lr=1e-3), dict(steps=20, lr=1e-3)])
-# λ: the retention tuning's choices (data/results/arm_retention_tuning.json) for the new modules; 1 (declared, not
-# tuned) for the full fine-tunings
-RETENTION_OF = {"new_module_anchored": 1.0, "new_module_gated": 0.1, "full_distill": 1.0, "full_replay": 1.0}
+
 
 
 def start(study, suite, budget, out, pretrained, overwrite):
@@ -69,7 +69,7 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
         (kind, strategy, own) for kind, strategy in OWN["strategies"]]
     for kind, strategy, settings in grid:
         ckpt = pretrained_checkpoint(pretrained, kind, 0)
-        retention = RETENTION_OF.get(strategy)
+        retention = suite.retention_of(strategy, RETENTION) if strategy in RETAINED else None
         for s in settings:
             name = f"{kind}/{strategy}/steps {s['steps']}/lr {s['lr']:g}"
             r = data["rows"].setdefault(name, {"kind": kind, "strategy": strategy, **s, "batch": batch,

@@ -1,24 +1,46 @@
 """`reproduce arm-adaptation` / `metaworld-adaptation` (the paper's Tables III/IV on the arm tasks,
 Table VI on MetaWorld): each pretrained multitask checkpoint of the suite's `reproduce
 <suite>-multitask` table (DP, SDP, MoDE, FDP; one per seed) adapted to the held-out tasks with each
-strategy it can take (fdp_lite.adapt.STRATEGIES), on each number of demonstrations per new task of
-the suite's adaptation table (`Suite.adaptation`); each adapted policy is scored on the new tasks
-and -- forgetting, beyond the paper -- on the old ones, beside the pretrained policy's own score on
-both. Resumable: an entry already in the table with the same settings is kept, not re-run.
+strategy it can take (KINDS, fdp_lite.adapt.STRATEGIES), on each number of demonstrations per new
+task of the suite's adaptation table (`Suite.adaptation`); each adapted policy is scored on the new
+tasks and -- forgetting, beyond the paper -- on the old ones, beside the pretrained policy's own
+score on both. Resumable: an entry already in the table with the same settings is kept, not re-run.
+
+Statistics (declared before the first result of the rows they cover): the rows the conclusions rest
+on (REPEATED) are adapted twice from each pretrained checkpoint (adaptation seeds `seed` and
+`seed + 100`, jobs.RUN_SEED: other batches, noise and, for distillation, other sampled old actions); every other
+row once. Both runs of a checkpoint are scored on the same episodes. Each row gives the mean across
+its runs with a 95% t-interval across runs (fdp_lite.stats.run_interval) for the new tasks, the old
+tasks and retention (old-task success after / before, per pretrained checkpoint), per new task too
+(the conflicting `cube-blue`, the compatible `place-high`); PAIRS gives paired differences between
+rows, run by run (same checkpoint seed and adaptation seed; fdp_lite.stats.paired_difference).
 """
 import json
 from pathlib import Path
 
 import numpy as np
 
+from ..adapt import RETAINED
 from ..envs import suite as get_suite
 from ..paths import REPO, repo_relative
-from ..pipeline import EVAL_SEED
+from ..pipeline import EVAL_SEED, RETENTION
+from ..stats import paired_difference, run_interval
 from .jobs import AdaptJob
 from .table import ResultsTable, pooled, results_checkpoint
 
-KINDS = {"full": ("dp", "sdp", "mode", "fdp"), "router": ("sdp", "mode", "fdp"),
-         "router_encoder": ("sdp", "mode", "fdp"), "new_module": ("sdp", "mode", "fdp")}
+ALL, ROUTED = ("dp", "sdp", "mode", "fdp"), ("sdp", "mode", "fdp")
+KINDS = {"full": ALL, "router": ROUTED, "router_encoder": ROUTED, "new_module": ROUTED,
+         "new_module_paper": ("fdp",), "new_module_anchored": ("fdp",), "new_module_gated": ("fdp",),
+         "full_distill": ALL, "full_replay": ("dp", "fdp")}
+REPEATED = {("fdp", "new_module"), ("fdp", "new_module_anchored"), ("fdp", "new_module_gated"), ("fdp", "full"),
+            ("fdp", "full_distill"), ("fdp", "full_replay"), ("dp", "full"), ("dp", "full_distill"),
+            ("dp", "full_replay")}
+# (a, b): a − b, run by run, at each number of demonstrations
+PAIRS = (("fdp/new_module_anchored", "fdp/new_module"), ("fdp/new_module_gated", "fdp/new_module"),
+         ("fdp/new_module_anchored", "fdp/full"), ("fdp/new_module_gated", "fdp/full"),
+         ("fdp/new_module_anchored", "dp/full_distill"), ("fdp/new_module_gated", "dp/full_distill"),
+         ("fdp/new_module_gated", "fdp/new_module_anchored"), ("fdp/full_distill", "dp/full_distill"),
+         ("fdp/full_replay", "dp/full_replay"), ("fdp/full", "dp/full"), ("fdp/new_module", "fdp/new_module_paper"))
 
 
 def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True,
@@ -30,23 +52,24 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
     table = ResultsTable(out, experiment, budget, overwrite)
     pretrained = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
     study = suite.adaptation[budget]
-    settings = suite.adapt_budget[budget]
     new_tasks, old_tasks = tuple(suite.task_names("adapt")), tuple(suite.task_names("pretrain"))
     data = table.header(
         experiment=f"{experiment}: pretrained multitask policies adapted to the {len(new_tasks)} held-out tasks",
         command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --seeds {seeds} --out "
                            f"{table.path}",
-        settings=settings, pretrained_results=repo_relative(pretrained), new_tasks=list(new_tasks),
+        settings=suite.adapt_budget[budget], own_settings=(suite.adapt_own or {}).get(budget, {}),
+        retention=dict(suite.retention or {}), pretrained_results=repo_relative(pretrained), new_tasks=list(new_tasks),
         old_tasks=list(old_tasks), demos_per_task=list(study["demos"]),
         eval_seeds=f"env seeds {EVAL_SEED} + 1000 * seed .. + {study['episodes'] - 1} per new task, "
                    f".. + {study['old_episodes'] - 1} per old task", seeds_requested=seeds, rows={}, pretrained={})
     old_rows, old_pre = table.old.get("rows", {}), table.old.get("pretrained", {})
     jobs = {}
 
-    def job(ckpt, strategy, demos, seed, out=None):
+    def job(ckpt, kind, strategy, demos, seed, out=None, run=0):
         return AdaptJob(ckpt, strategy, new_tasks, old_tasks, seed, budget,
-                        suite.adapt_settings(budget, demos) if strategy else None,
-                        EVAL_SEED + 1000 * seed, study["episodes"], study["old_episodes"], out, suite.recipe.settle)
+                        suite.adapt_settings(budget, demos, kind, strategy) if strategy else None,
+                        EVAL_SEED + 1000 * seed, study["episodes"], study["old_episodes"], out, suite.recipe.settle,
+                        run_index=run)
 
     for seed in range(seeds):
         for kind in KINDS["full"]:
@@ -57,27 +80,34 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
             if kept:
                 r["per_seed"].append(kept[0])
             else:
-                jobs[(kind, "pretrained", seed)] = job(ckpt, None, 0, seed)
-    for seed in range(seeds):
-        for demos in study["demos"]:
+                jobs[(kind, "pretrained", seed)] = job(ckpt, kind, None, 0, seed)
+    for demos in study["demos"]:  # the first number of demonstrations first: a run cut short has it whole
+        for seed in range(seeds):
             for strategy, kinds in KINDS.items():
                 for kind in kinds:
                     name = f"{kind}/{strategy}/{demos}"
                     ckpt = pretrained_checkpoint(pretrained, kind, seed)
                     r = data["rows"].setdefault(name, {"kind": kind, "strategy": strategy, "demos": demos,
                                                        "per_seed": []})
-                    kept = [e for e in old_rows.get(name, {}).get("per_seed", [])
-                            if same(e, seed=seed, pretrained_checkpoint=repo_relative(ckpt), steps=settings["steps"],
-                                    batch=settings["batch"], lr=settings["lr"])]
-                    if kept:
-                        r["per_seed"].append(kept[0])
-                        continue
-                    keep = kind == "fdp" and seed == 0 and demos == study["demos"][0]  # committed: notebooks 07, 09
-                    path = table.checkpoint(f"{kind}_{strategy}_d{demos}_s{seed}.pt", keep=keep)
-                    jobs[(kind, strategy, demos, seed)] = job(ckpt, strategy, demos, seed, path)
+                    s = suite.adapt_settings(budget, demos, kind, strategy)
+                    for run in range(2 if (kind, strategy) in REPEATED else 1):
+                        kept = [e for e in old_rows.get(name, {}).get("per_seed", [])
+                                if same(e, seed=seed, pretrained_checkpoint=repo_relative(ckpt), steps=s.steps,
+                                        batch=s.batch, lr=s.lr) and e.get("run", 0) == run
+                                and (e.get("old_data") or {}).get("retention") == (
+                                    suite.retention_of(strategy, RETENTION) if strategy in RETAINED else None)]
+                        if kept:
+                            r["per_seed"].append(kept[0])
+                            continue
+                        # committed (notebooks 07, 09): FDP's first run of seed 0 at the first number of demos
+                        keep = kind == "fdp" and seed == 0 and run == 0 and demos == study["demos"][0]
+                        path = table.checkpoint(f"{kind}_{strategy}_d{demos}_s{seed}{f'_r{run}' if run else ''}.pt",
+                                                keep=keep)
+                        jobs[(kind, strategy, demos, seed, run)] = job(ckpt, kind, strategy, demos, seed, path, run)
     for r in [*data["rows"].values(), *data["pretrained"].values()]:
         if r["per_seed"]:
             summarize_row(r)
+    add_statistics(data)
     if progress:
         print(f"{len(jobs)} jobs to run ({sum(len(r['per_seed']) for r in data['rows'].values())} adaptation "
               f"entries kept from {table.path})", flush=True)
@@ -85,16 +115,20 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
     def entry(key):
         return data["pretrained"][key[0]] if key[1] == "pretrained" else data["rows"][f"{key[0]}/{key[1]}/{key[2]}"]
 
-    return run_entries(table, jobs, entry, jobs_at_once, progress, executor, address)
+    return run_entries(table, jobs, entry, jobs_at_once, progress, executor, address, lambda: add_statistics(data))
 
 
-def run_entries(table, jobs, entry, jobs_at_once, progress, executor, address):
-    """Run the jobs; put each result into its row (`entry(key)`: the row's dict of per-seed
-    results) and re-summarize that row."""
+def run_entries(table, jobs, entry, jobs_at_once, progress, executor, address, after=None):
+    """Run the jobs; put each result into its row (`entry(key)`: the row's dict of per-run
+    results, one per (seed, run)), re-summarize that row, then call `after()`."""
     def record(key, res):
         r = entry(key)
-        r["per_seed"] = sorted([e for e in r["per_seed"] if e["seed"] != res["seed"]] + [res], key=lambda e: e["seed"])
+        run = (res["seed"], res.get("run", 0))
+        r["per_seed"] = sorted([e for e in r["per_seed"] if (e["seed"], e.get("run", 0)) != run] + [res],
+                               key=lambda e: (e["seed"], e.get("run", 0)))
         summarize_row(r)
+        if after is not None:
+            after()
 
     return table.run(jobs, record, None, jobs_at_once, progress, executor, address)
 
@@ -111,6 +145,44 @@ def summarize_row(r):
             r[k] = first[k]
     if "train_seconds" in first:
         r["train_seconds_mean"] = round(float(np.mean([e["train_seconds"] for e in r["per_seed"]])), 1)
+
+
+def task_mean(entry, part):
+    """One run's mean success over the new or the old tasks."""
+    return float(np.mean([v["success_rate"] for v in entry[part]["tasks"].values()]))
+
+
+def add_statistics(data):
+    """Run-level statistics (see the module docstring): each row's `runs` (mean and 95% t-interval
+    across its runs of the new-task success, the old-task success, retention = old after / old before
+    of the same pretrained checkpoint, and each new task's success) and `paired` (PAIRS)."""
+    before = {(kind, e["seed"]): task_mean(e, "old") for kind, r in data["pretrained"].items()
+              for e in r["per_seed"]}
+    for r in [*data["rows"].values(), *data["pretrained"].values()]:
+        runs = r["per_seed"]
+        if not runs:
+            continue
+        stats = {"new": run_interval([task_mean(e, "new") for e in runs]),
+                 "old": run_interval([task_mean(e, "old") for e in runs])}
+        pre = [before.get((r["kind"], e["seed"])) for e in runs]
+        if "strategy" in r and all(p for p in pre):
+            stats["retention"] = run_interval([task_mean(e, "old") / p for e, p in zip(runs, pre)])
+        for task in runs[0]["new"]["tasks"]:
+            stats[task] = run_interval([e["new"]["tasks"][task]["success_rate"] for e in runs])
+        r["runs"] = stats
+    paired = {}
+    for demos in data.get("demos_per_task", []):
+        for a, b in PAIRS:
+            ra, rb = data["rows"].get(f"{a}/{demos}"), data["rows"].get(f"{b}/{demos}")
+            if not ra or not rb:
+                continue
+            by_a = {(e["seed"], e.get("run", 0)): e for e in ra["per_seed"]}
+            both = [(by_a[k], e) for e in rb["per_seed"] if (k := (e["seed"], e.get("run", 0))) in by_a]
+            if len(both) >= 2:
+                paired[f"{a} - {b} ({demos} demos)"] = {part: paired_difference(
+                    [task_mean(x, part) for x, _ in both], [task_mean(y, part) for _, y in both])
+                    for part in ("new", "old")}
+    data["paired"] = paired
 
 
 def same(entry, **want):

@@ -13,11 +13,12 @@ from ..checkpoint import load_checkpoint
 from ..envs import resolve
 from ..evaluate import evaluate
 from ..paths import repo_relative
-from ..pipeline import OLD_DEMOS, RETENTION, adapt_policy, evaluate_tasks, train_policy, trained_batch
+from ..pipeline import OLD_DEMOS, adapt_policy, evaluate_tasks, train_policy, trained_batch
 from ..settings import Recipe, TrainSettings
 from ..train import resolve_mode
 
 RECIPE_BEFORE = dict(settle=0)  # what checkpoints trained before a recipe field existed used
+RUN_SEED = 100  # adaptation run r of a pretrained seed s trains with seed s + RUN_SEED * r
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,8 @@ class AdaptJob:
     out: Path = None
     settle: int = 0
     old_demos: int = OLD_DEMOS   # a retention strategy: old-task demonstrations per task (observations read)
-    retention: float = RETENTION  # its λ
+    retention: float = None      # its λ (None: the suite's choice, else fdp_lite.pipeline.RETENTION)
+    run_index: int = 0           # adaptation run of this checkpoint: trains with seed + RUN_SEED * run_index
 
     def demos(self):
         if not self.strategy:
@@ -99,10 +101,13 @@ class AdaptJob:
 
     def run(self):
         res = {"seed": self.seed, "pretrained_checkpoint": repo_relative(self.pretrained)}
+        if self.run_index:
+            res.update(run=self.run_index, adapt_seed=self.seed + RUN_SEED * self.run_index)
         if self.strategy is None:
             policy = load_checkpoint(self.pretrained)
         else:
-            log = adapt_policy(self.pretrained, self.strategy, list(self.new_tasks), self.budget, self.seed, self.out,
+            log = adapt_policy(self.pretrained, self.strategy, list(self.new_tasks), self.budget,
+                               self.seed + RUN_SEED * self.run_index, self.out,
                                progress=False, settings=self.settings, old_demos=self.old_demos,
                                retention=self.retention)
             policy = load_checkpoint(self.out)
