@@ -55,6 +55,17 @@ def test_upcycle_router_check_accepts_the_reference_and_names_each_mistake():
         ex.check_upcycle_router.strict_check(lambda w, b, s, d: (w, b))
 
 
+def test_retention_term_check_accepts_the_reference_and_names_each_mistake():
+    assert ex.check_retention_term.strict_check(solutions_upcycling.retention_term)
+    for kind, words in (("sum", "the mean over the B"), ("reversed", "other way round"), ("sign", "minus"),
+                        ("renormalised", "renormalised")):
+        with pytest.raises(ex.ExerciseError, match="Hint") as err:
+            ex.check_retention_term.strict_check(lambda w, p, kind=kind: ex._retention_variant(w, p, kind))
+        assert words in str(err.value), (kind, str(err.value))
+    with pytest.raises(ex.ExerciseError, match=r"expected a scalar tensor"):
+        ex.check_retention_term.strict_check(lambda w, p: -(p * torch.log(w[:, :p.shape[1]])).sum(-1))
+
+
 def test_predict_most_hurt_check():
     assert ex.check_predict_most_hurt.strict_check(solutions_upcycling.predict_most_hurt)
     least = lambda w: [list(w)[j] for j in np.stack(list(w.values())).argmin(0)]  # noqa: E731

@@ -64,6 +64,15 @@ def test_heatmap_and_bars_save(build_in_tmp):
     assert tuple(rgb[0, 0]) == (68, 1, 84) and tuple(rgb[-1, -1]) == (253, 231, 37)  # viridis ends
 
 
+def test_errorbars_save_each_point_and_its_bars(build_in_tmp):
+    fig = plots.errorbars("retention", {"pretrained": {"x": 0.0, "y": 1.0},
+                                        "FDP anchored": {"x": 0.5, "y": 0.97, "x_interval": (0.4, 0.6),
+                                                         "y_interval": (0.9, 1.0), "radius": 0.02}})
+    assert _rrd_ok(fig.save())
+    with pytest.raises(ValueError, match=r"points\['bad'\]: got x=nan"):
+        plots.errorbars("bad", {"bad": {"x": float("nan"), "y": 0.0}})
+
+
 def test_points2d_rejects_a_wrong_shape_naming_argument_given_and_expected():
     with pytest.raises(ValueError) as err:
         plots.points2d("bad", {"good": np.zeros((4, 2)), "oops": np.zeros((5, 3))})

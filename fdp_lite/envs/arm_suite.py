@@ -50,6 +50,15 @@ ADAPT_BUDGET = {
     "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
 }
 
+# The retaining strategies' own steps and learning rate (the course row above for every other one),
+# chosen on validation seeds by `reproduce arm-adapt-tuning` (`choice_by_strategy` in
+# data/results/arm_adapt_tuning.json: the best mean of new-task and old-task success among 1000 steps
+# at lr 1e-3 or 3e-3 and 2000 steps at 1e-3, training at most 2 minutes)
+ADAPT_OWN = {"course": {"fdp/new_module_anchored": dict(steps=1000, lr=1e-3),
+                        "fdp/new_module_gated": dict(steps=1000, lr=3e-3),
+                        "fdp/full_distill": dict(steps=1000, lr=3e-3), "dp/full_distill": dict(steps=2000, lr=1e-3),
+                        "fdp/full_replay": dict(steps=1000, lr=3e-3), "dp/full_replay": dict(steps=1000, lr=1e-3)}}
+
 # The retention weight λ of FDP's retaining new modules (fdp_lite.adapt), chosen on validation seeds
 # by `reproduce arm-retention-tuning` (data/results/arm_retention_tuning.json): anchored λ = 1 (new
 # 0.525, old 0.975; λ 0.1 and 10 lower on the new tasks, λ 0 loses the old ones: 0.375); gated λ = 0.1
@@ -101,5 +110,6 @@ ARM = ArmSuite(
     name="arm", title="arm", tasks={name: spec.split for name, spec in TASKS.items()}, obs_dim=OBS_DIM,
     action_spaces=dict(ACTION_SPACES), recipe=RECIPE, recipe_reason=RECIPE_REASON,
     recipe_actions=("joint_abs", "joint_rel", "ee_abs", "ee_rel"), budget=BUDGET, adapt_budget=ADAPT_BUDGET,
-    adaptation=ADAPTATION, retention=RETENTION, multitask="one policy for the 4 pretraining arm tasks, no task id",
+    adaptation=ADAPTATION, retention=RETENTION, adapt_own=ADAPT_OWN,
+    multitask="one policy for the 4 pretraining arm tasks, no task id",
     camera=((0.75, -0.85, 0.6), (0.0, 0.0, 0.0)))

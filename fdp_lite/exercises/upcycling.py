@@ -11,6 +11,15 @@ divisor * log 2), so that the source and its copy share the source's old weight.
 plugs the learner's layer into `fdp_lite.adapt.upcycle`'s policy and compares sampled chunks with
 the old policy's, to 1e-5, on random FDPs and, when given, on `policy`.
 
+    check_retention_term(retention_term, policy=None)
+        retention_term(weights (B, K+1), pretrained_weights (B, K)) -> a scalar tensor
+
+The retention term of "new_module_anchored" (fdp_lite.adapt.retention_loss): on old-task
+observations, the mean cross-entropy from the pretrained router's weights to the adapted router's
+weights of the K old components. The check compares it with the library's on upcycled random FDPs
+whose routers were moved (and, when given, on `policy` upcycled), to 1e-5, and checks that it is
+smallest where the adapted router gives the old components the pretrained weights.
+
     check_predict_most_hurt(predict_most_hurt)
         predict_most_hurt(weights {task: (K,) mean router weights}) -> [task per component]
 
@@ -22,7 +31,7 @@ import math
 import numpy as np
 import torch
 
-from ..adapt import upcycle
+from ..adapt import retention_loss, upcycle
 from ..policies import FactorizedDiffusionPolicy, PolicyConfig
 from ._check import ExerciseError, exercise, expect, passed
 from .solutions import upcycling as solutions
@@ -131,6 +140,70 @@ def check_upcycle_router(fn, policy=None, seed=0):
                 raise ExerciseError(f"exercise '{name}': for {what}: the upcycled policy's chunks differ from the "
                                     f"old policy's by {err:.3g} (expected <= {TOL}). Hint: {hint}.")
     return passed(f"{len(cases)} policies: the upcycled policy samples the old policy's chunks to {TOL}")
+
+
+RETENTION_HINTS = {
+    "sum": "that is the sum over the batch: take the mean over the B observations",
+    "reversed": "that is the cross-entropy the other way round, -sum_k w_k log w_pre,k: the pretrained weights are "
+                "the target, so they multiply the log of the adapted ones",
+    "sign": "the cross-entropy is minus sum_k w_pre,k log w_k (log of a weight is negative, the term positive)",
+    "renormalised": "you renormalised the K old weights to sum to 1: then moving weight to the added component "
+                    "costs nothing; use the adapted weights as they are",
+}
+
+
+def _retention_variant(w, w_pre, kind):
+    k = w_pre.shape[-1]
+    if kind == "sum":
+        return -(w_pre * torch.log(w[:, :k])).sum()
+    if kind == "reversed":
+        return -(w[:, :k] * torch.log(w_pre)).sum(-1).mean()
+    if kind == "sign":
+        return (w_pre * torch.log(w[:, :k])).sum(-1).mean()
+    old = w[:, :k] / w[:, :k].sum(-1, keepdim=True)
+    return -(w_pre * torch.log(old)).sum(-1).mean()
+
+
+@exercise('07', solutions.retention_term,
+          'upcycled random FDPs with moved routers (K = 2..4) and the arm checkpoint: the library\'s term to 1e-5')
+def check_retention_term(fn, policy=None, seed=0):
+    """fn(weights (B, K+1), pretrained_weights (B, K)) -> the retention term, against
+    fdp_lite.adapt.retention_loss on upcycled policies whose routers moved."""
+    name = "retention_term"
+    cases = _random_fdps(seed)
+    if policy is not None:
+        c = policy.config
+        obs = policy.normalizer.unnormalize(
+            torch.rand(6, c.n_obs_steps, c.obs_dim, generator=torch.Generator().manual_seed(seed)) * 2 - 1, "obs")
+        cases.append((policy.eval(), obs))
+    g = torch.Generator().manual_seed(seed + 7)
+    for j, (pol, obs) in enumerate(cases):
+        up = upcycle(pol, 0)
+        with torch.no_grad():
+            w_pre = pol.weights(obs)
+            same = fn(up.weights(obs), w_pre)  # before training: the split source's weight
+            for p in up.router.parameters():
+                p.add_(0.5 * torch.randn(p.shape, generator=g))
+            w = up.weights(obs)
+        what = f"{'the given policy' if policy is not None and j == len(cases) - 1 else 'a random FDP'} " \
+               f"(K={pol.num_components} + 1 added, B={len(obs)})"
+        try:
+            got = fn(w.clone(), w_pre.clone())
+        except Exception as exc:
+            raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: {exc} for "
+                                f"{what}") from exc
+        expect(torch.is_tensor(got) and got.numel() == 1, name,
+               f"for {what}: got {type(got).__name__}, expected a scalar tensor (the mean over the batch)")
+        want = retention_loss(w, w_pre)
+        if not torch.allclose(got.reshape(()), want, atol=TOL, rtol=TOL):
+            hint = next((h for kind, h in RETENTION_HINTS.items()
+                         if torch.allclose(_retention_variant(w, w_pre, kind), got.reshape(()), atol=1e-6)),
+                        "-(w_pre * log w[:, :K]).sum over components, then the mean over the batch")
+            raise ExerciseError(f"exercise '{name}': for {what}: got {float(got):.6g}, expected {float(want):.6g}. "
+                                f"Hint: {hint}.")
+        expect(float(fn(torch.cat([w_pre, torch.zeros(len(w_pre), 1)], -1), w_pre)) <= float(same) + TOL, name,
+               f"for {what}: the term must be smallest where the old components keep the pretrained weights")
+    return passed(f"{len(cases)} policies: the library's retention term to {TOL}")
 
 
 @exercise('08', solutions.predict_most_hurt,

@@ -9,7 +9,9 @@ before their own first result) get a setting of their own, `choice_by_strategy`:
 the best validation success averaged over the two axes (the new tasks' mean and the old tasks'
 mean; ties: the fewer steps), at the retention weight λ the retention tuning chose (`Suite.retention`;
 1, declared and not tuned, for the full fine-tunings).
-OWN drops the shared grid's lr 1e-4 (last or near it for every strategy there) and 3000 steps (the
+A setting whose training took over MAX_TRAIN_SECONDS (the course's bound on one adaptation run, on
+one core) is not eligible: a rule added after the first results, when FDP's full_distill at 2000
+steps took 164 s. OWN drops the shared grid's lr 1e-4 (last or near it for every strategy there) and 3000 steps (the
 full fine-tunings with an old batch beside the new one would train for over 2 minutes), and adds
 lr 3e-3 and 2000 steps.
 """
@@ -31,6 +33,7 @@ STUDY = {"strategies": (("fdp", "new_module"), ("fdp", "full"), ("dp", "full")),
          "demos": 10, "episodes": 20, "old_episodes": 10, "old_demos": OLD_DEMOS}
 FAST = dict(settings=[dict(steps=10, lr=1e-4), dict(steps=10, lr=1e-3)], demos=3, episodes=2, old_episodes=1,
             old_demos=2)
+MAX_TRAIN_SECONDS = 120
 # the retaining strategies' own settings (see the module docstring), and the λ each trains with
 OWN = {"strategies": (("fdp", "new_module_anchored"), ("fdp", "new_module_gated"), ("fdp", "full_distill"),
                       ("dp", "full_distill"), ("fdp", "full_replay"), ("dp", "full_replay")),
@@ -91,7 +94,7 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
     for r in data["rows"].values():
         if r["per_seed"] and (r["kind"], r["strategy"]) in shared:
             scores.setdefault((r["steps"], r["lr"]), []).append(r["new_success"])
-        elif r["per_seed"]:
+        elif r["per_seed"] and r["train_seconds_mean"] <= MAX_TRAIN_SECONDS:
             own_scores.setdefault(f"{r['kind']}/{r['strategy']}", {})[(r["steps"], r["lr"])] = (
                 (r["new_success"] + r["old_success"]) / 2)
     data["choice_by_strategy"] = {}

@@ -239,6 +239,31 @@ def points2d(name, clouds, radii=None):
     return fig
 
 
+def errorbars(name, points):
+    """Scatter plot with interval bars: `points` maps label -> {"x", "y", optional "x_interval" and
+    "y_interval" (low, high) or None, optional "radius"}; each point gets its own colour and shows its
+    label, its bars drawn as lines through it."""
+    if not isinstance(points, dict) or not points:
+        raise ValueError(f"points: got {type(points).__name__}, expected a non-empty dict label -> {{x, y, ...}}")
+    fig = _scatter_figure(name)
+    span = max(1e-9, max(max(abs(p["x"]), abs(p["y"])) for p in points.values()))
+    for i, (label, p) in enumerate(points.items()):
+        if not all(np.isfinite([p["x"], p["y"]])):
+            raise ValueError(f"points[{label!r}]: got x={p['x']!r}, y={p['y']!r}, expected finite numbers")
+        colour = PALETTE[i % len(PALETTE)]
+        strips = []
+        if p.get("x_interval") and None not in p["x_interval"]:
+            strips.append([(p["x_interval"][0], -p["y"]), (p["x_interval"][1], -p["y"])])
+        if p.get("y_interval") and None not in p["y_interval"]:
+            strips.append([(p["x"], -p["y_interval"][0]), (p["x"], -p["y_interval"][1])])
+        path = _slug(label)
+        fig.log(path, rr.Points2D([(p["x"], -p["y"])], radii=p.get("radius", 0.01 * span), colors=[colour],
+                                  labels=[str(label)]), static=True)
+        if strips:
+            fig.log(f"{path}/interval", rr.LineStrips2D(strips, colors=[colour], radii=0.002 * span), static=True)
+    return fig
+
+
 def _scatter_figure(name):
     return Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
 
