@@ -178,13 +178,17 @@ def check_retention_term(fn, policy=None, seed=0):
         cases.append((policy.eval(), obs))
     g = torch.Generator().manual_seed(seed + 7)
     for j, (pol, obs) in enumerate(cases):
-        up = upcycle(pol, 0)
+        k = pol.num_components
         with torch.no_grad():
             w_pre = pol.weights(obs)
-            same = fn(up.weights(obs), w_pre)  # before training: the split source's weight
-            for p in up.router.parameters():
-                p.add_(0.5 * torch.randn(p.shape, generator=g))
-            w = up.weights(obs)
+            same = fn(upcycle(pol, 0).weights(obs), w_pre)  # before training: the split source's weight
+            for scale in (0.5, 0.2, 0.1, 0.05, 0.02, 0.01):  # a router that moved, no weight near 0 (log 0)
+                up = upcycle(pol, 0)
+                for p in up.router.parameters():
+                    p.add_(scale * torch.randn(p.shape, generator=g))
+                w = up.weights(obs)
+                if float(w[:, :k].min()) > 1e-6:
+                    break
         what = f"{'the given policy' if policy is not None and j == len(cases) - 1 else 'a random FDP'} " \
                f"(K={pol.num_components} + 1 added, B={len(obs)})"
         try:
