@@ -5,6 +5,7 @@ import json
 import pytest
 import torch
 
+from fdp_lite import adapt
 from fdp_lite.__main__ import main
 from fdp_lite.checkpoint import load_checkpoint, save_checkpoint
 from fdp_lite.data import collect
@@ -138,6 +139,20 @@ def test_anchored_adaptation_reads_old_observations_and_says_so(trained, tmp_pat
     with pytest.raises(ValueError, match=r"budget: got 'huge'"):
         adapt_policy(trained["fdp"], "new_module_anchored", ["cube-blue"], budget="huge", out=tmp_path / "b.pt")
     assert not (tmp_path / "b.pt").exists()
+
+
+def test_gated_and_paper_adaptation_through_the_pipeline(trained, tmp_path):
+    old = load_checkpoint(trained["fdp"], kind="fdp")
+    log = adapt_policy(trained["fdp"], "new_module_gated", ["cube-blue"], budget="fast", out=tmp_path / "g.pt",
+                       progress=False, demos=3, old_demos=2)
+    gated = load_checkpoint(tmp_path / "g.pt", kind="fdp")
+    assert gated.config.gated and log["old_data"]["retention"] == suite("arm").retention_of("new_module_gated")
+    for name, value in old.router.state_dict().items():  # the pretrained router and components stay as they were
+        assert torch.equal(gated.router.old.state_dict()[name], value), name
+    assert all(torch.equal(gated.components.state_dict()[n], v) for n, v in old.components.state_dict().items())
+    log = adapt_policy(trained["fdp"], "new_module_paper", ["cube-blue"], budget="fast", out=tmp_path / "p.pt",
+                       progress=False, demos=3, seed=5)
+    assert log["copied_component"] == adapt.random_source(old, 5) and log["old_data"] is None
 
 
 @pytest.mark.parametrize("strategy, reads", [("full_replay", "observations and actions"),

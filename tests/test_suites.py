@@ -87,6 +87,14 @@ def test_settings_are_validated_where_they_are_built():
     s = suite("arm").train_settings("course", steps=8000)
     assert (s.demos, s.steps, s.batch, s.lr, s.mode) == (200, 8000, 128, 1e-3, "auto")
     assert suite("metaworld").adapt_settings("course", 10) == TrainSettings(10, 1000, 128, 1e-3, 10)
+    with pytest.raises(ValueError, match=r"budget: got 'huge', expected one of fast, course, full$"):
+        suite("arm").adapt_settings("huge", 10, "fdp", "new_module_gated")
+    # a strategy's own setting (chosen by the adapt tuning) at the course budget, the shared row elsewhere
+    arm = suite("arm")
+    assert arm.adapt_settings("course", 10, "dp", "full_distill").steps == 2000
+    assert arm.adapt_settings("course", 10, "sdp", "full_distill").steps == arm.adapt_budget["course"]["steps"]
+    assert arm.adapt_settings("fast", 3, "dp", "full_distill").steps == arm.adapt_budget["fast"]["steps"]
+    assert arm.retention_of("new_module_gated") == 0.1 and arm.retention_of("full_replay", 1.0) == 1.0
     assert split_change(dict(action="joint_rel", steps=8000, width=192)) == (
         {"action": "joint_rel"}, {"steps": 8000, "width": 192})
     with pytest.raises(ValueError, match=r"change: got keys \['sampler'\], expected recipe fields"):
