@@ -18,6 +18,7 @@ import pytest
 from fdp_lite import studies
 from fdp_lite.__main__ import main
 from fdp_lite.envs import suite
+from fdp_lite.paths import repo_relative
 from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe, runner, train_modes
 from fdp_lite.studies.table import ResultsError, ResultsTable
 
@@ -109,7 +110,7 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
 
 def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adaptation, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
-    monkeypatch.setattr(adaptation, "REPEATED", {("dp", "full")})  # two adaptation runs of the checkpoint
+    monkeypatch.setattr(adaptation, "REPEATED", set())  # one run each here; the plan test covers repeats
     two_old = {"reach": "pretrain", "stack": "pretrain", "cube-blue": "adapt", "place-high": "adapt"}
     monkeypatch.setattr(adaptation, "get_suite", lambda name: dataclasses.replace(suite(name), tasks=two_old))
     out = tmp_path / "adapt.json"
@@ -117,9 +118,8 @@ def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, cap
     assert set(table["rows"]) == {"dp/full/3", "fdp/new_module/3"} and set(table["pretrained"]) == {"dp"}
     full, new = table["rows"]["dp/full/3"], table["rows"]["fdp/new_module/3"]
     assert new["trainable_params"] < new["params"] and full["trainable_params"] == full["params"]
-    assert [(e["seed"], e.get("run", 0), e.get("adapt_seed", 0)) for e in full["per_seed"]] == [(0, 0, 0), (0, 1, 100)]
-    assert full["runs"]["new"]["runs"] == 2 and new["runs"]["new"]["runs"] == 1 and "retention" in full["runs"]
-    for r, episodes in ((full, 4), (new, 2), (table["pretrained"]["dp"], 2)):  # pooled over the runs
+    assert full["runs"]["new"]["runs"] == 1 and full["runs"]["new"]["low"] is None and "retention" in full["runs"]
+    for r, episodes in ((full, 2), (new, 2), (table["pretrained"]["dp"], 2)):
         assert set(r["new_tasks"]) == {"cube-blue", "place-high"} and set(r["old_tasks"]) == {"reach", "stack"}
         assert all(v["episodes"] == episodes and 0 <= v["ci95_pooled"][0] <= v["success_rate"] <= v["ci95_pooled"][1]
                    for v in [*r["new_tasks"].values(), *r["old_tasks"].values()])
@@ -169,6 +169,22 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     adapted = [j for j in planned.values() if j.strategy]
     per_seed = sum(len(kinds) for kinds in adaptation.KINDS.values()) + len(adaptation.REPEATED)  # 22 rows, 9 twice
     assert per_seed == 31 and len(adapted) == 2 * per_seed and len(planned) == 2 * (per_seed + 4)
+    again = [j for j in adapted if j.run_index == 1]  # the repeated rows' second run: its own seed and checkpoint
+    assert {(j.pretrained, j.strategy) for j in again} >= {(ckpt, "new_module_anchored"), (ckpt, "full")}
+    assert len(again) == 2 * len(adaptation.REPEATED) and all(str(j.out).endswith("_r1.pt") for j in again)
+    # a table holding seed 0's first runs of two rows: those are kept, their second runs still planned
+    scores = {"tasks": {t: {"successes": 1, "episodes": 2, "success_rate": 0.5} for t in ("door-close", "x")}}
+    entry = {"seed": 0, "pretrained_checkpoint": repo_relative(ckpt), "steps": 1000, "batch": 128, "lr": 1e-3,
+             "new": scores, "old": scores}
+    kept = {"fdp/full/10": {"per_seed": [entry]},
+            "fdp/new_module_anchored/10": {"per_seed": [{**entry, "old_data": {"retention": 1.0}}]}}
+    out = tmp_path / "results" / "kept.json"
+    out.write_text(json.dumps({"experiment_id": "metaworld-adaptation", "budget": "course", "rows": kept}))
+    planned.clear()
+    table = adaptation.reproduce("course", 1, out, "metaworld", pretrained, progress=False)
+    fdp_jobs = {(key[1], key[4]) for key in planned if key[0] == "fdp" and key[1] != "pretrained"}
+    assert ("full", 1) in fdp_jobs and ("full", 0) not in fdp_jobs and ("new_module_anchored", 0) not in fdp_jobs
+    assert table["rows"]["fdp/full/10"]["per_seed"] == [entry]
     assert {j.settings.demos for j in adapted} == {10} and {j.episodes for j in planned.values()} == {60}
     assert {j.old_episodes for j in planned.values()} == {20} and {j.settings.steps for j in adapted} == {1000}
     assert {j.new_tasks for j in planned.values()} == {("door-close", "drawer-close", "disassemble", "window-open")}
@@ -179,13 +195,14 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
 def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adapt_tuning, "STUDY", {**adapt_tuning.STUDY, "strategies": (("fdp", "router"),)})
     monkeypatch.setattr(adapt_tuning, "OWN", {**adapt_tuning.OWN, "strategies": (("fdp", "new_module_gated"),)})
+    monkeypatch.setattr(adapt_tuning, "OWN_FAST", {"settings": [dict(steps=10, lr=3e-3)]})  # one run of its own
     two_old = {"reach": "pretrain", "stack": "pretrain", "cube-blue": "adapt", "place-high": "adapt"}
     monkeypatch.setattr(adapt_tuning, "get_suite", lambda name: dataclasses.replace(
         suite(name), tasks=two_old, retention={"new_module_gated": 3.0}))
     out = tmp_path / "tune.json"
     assert main(["reproduce", "arm-adapt-tuning", "--budget", "fast", "--out", str(out), "--jobs", "1"]) == 0
     table = json.loads(out.read_text())
-    assert len(table["rows"]) == 4 and table["choice"] in [{"steps": 10, "lr": lr} for lr in (1e-4, 1e-3)]
+    assert len(table["rows"]) == 3 and table["choice"] in [{"steps": 10, "lr": lr} for lr in (1e-4, 1e-3)]
     own = table["choice_by_strategy"]["fdp/new_module_gated"]  # its own setting, on both axes
     assert {"steps": own["steps"], "lr": own["lr"]} in adapt_tuning.OWN_FAST["settings"]
     gated = [r for r in table["rows"].values() if r["strategy"] == "new_module_gated"]
