@@ -61,10 +61,13 @@ FDP_ONLY = ("new_module_anchored", "new_module_gated")  # retention through FDP'
 ROUTED = ("fdp", "sdp", "mode")  # the kinds with a router or gates
 
 
-def upcycle(policy, source=0, gated=False):
+def upcycle(policy, source=0, gated=False, width=None, seed=0):
     """A copy of `policy` with added modules, routed so that the function is (nearly) unchanged.
     `gated` (FDP, none added yet): the added component behind a gate (GatedRouter: the pretrained
     router kept as it is, the gate starting at g = 1/2 everywhere), not a router with one more output.
+    `width` (FDP, MLP components): the added component's width; another width than the policy's
+    cannot be a copy, so it is drawn anew (PyTorch's initialisation under `seed`), routed as a copy
+    of `source` would be: the function is no longer preserved.
 
     FDP: one more component, a copy of component `source` (an index); the original components
     stay in `policy.components` (config.added_components counts the added ones).
@@ -82,6 +85,12 @@ def upcycle(policy, source=0, gated=False):
         raise ValueError(f"policy: got router_mode {policy.router.mode!r}, expected 'softmax' or 'raw' "
                          f"(upcycling splits a component's weight in two)")
     c = policy.config
+    fresh = width is not None and width != c.width
+    if fresh and (c.added_components or c.net != "mlp" or isinstance(width, bool) or not isinstance(width, int)
+                  or width < 1):
+        raise ValueError(f"width: got {width!r} for a {c.net!r} FDP with {c.added_components} added components, "
+                         f"expected None or {c.width}, or another integer width for the first component added to "
+                         f"an MLP FDP")
     if gated:
         if c.added_components or c.gated:
             raise ValueError(f"gated: got a policy with {c.added_components} added components, expected one with "
@@ -89,7 +98,11 @@ def upcycle(policy, source=0, gated=False):
         if policy.router.mode != "softmax":
             raise ValueError(f"policy: got router_mode {policy.router.mode!r}, expected 'softmax' (a gate shares "
                              f"out the weights of a softmax router)")
-    new = make_policy("fdp", c.replace(num_components=k + 1, added_components=c.added_components + 1, gated=gated))
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        new = make_policy("fdp", c.replace(num_components=k + 1, added_components=c.added_components + 1,
+                                           gated=gated, added_width=width if fresh else c.added_width))
+    added = new.added.state_dict() if fresh else None  # the fresh component, as drawn
     if gated:  # the pretrained router as the gate's `old` one; the gate network as made
         state = {name: v for name, v in policy.state_dict().items() if not name.startswith("router.")}
         state.update({f"router.old.{name}": v for name, v in policy.router.state_dict().items()})
@@ -97,15 +110,18 @@ def upcycle(policy, source=0, gated=False):
         with torch.no_grad():
             state["router.gate.2.weight"] = torch.zeros_like(state["router.gate.2.weight"])
             state["router.gate.2.bias"] = torch.zeros_like(state["router.gate.2.bias"])
-        state.update({f"added.{name}": v for name, v in stack_members([take_member(policy.components, source)])
-                     .state_dict().items()})
+        state.update({f"added.{name}": v for name, v in (added or stack_members([take_member(
+            policy.components, source)]).state_dict()).items()})
         new.load_state_dict(state)
         new.extra = dict(getattr(policy, "extra", {}))
         return new.to(policy.device).eval()
     state = {name: v for name, v in policy.state_dict().items() if not name.startswith(("added.", "router.net.2."))}
     singles = [take_member(policy.added, i) for i in range(policy.added.members)] if policy.added is not None else []
-    copied = take_member(*_member_of(policy, source))
-    state.update({f"added.{name}": v for name, v in stack_members(singles + [copied]).state_dict().items()})
+    if fresh:
+        state.update({f"added.{name}": v for name, v in added.items()})
+    else:
+        copied = take_member(*_member_of(policy, source))
+        state.update({f"added.{name}": v for name, v in stack_members(singles + [copied]).state_dict().items()})
     w, b = policy.router.net[2].weight.detach().clone(), policy.router.net[2].bias.detach().clone()
     if policy.router.mode == "softmax":  # z_j/T - log 2 for the source and its copy: their weights halve
         with torch.no_grad():
@@ -281,6 +297,12 @@ def pseudo_actions(pretrained, obs, seed=0, batch=1024):
     with its own sampler (a generator seeded with `seed`): what "full_distill" trains the old tasks on."""
     g = torch.Generator().manual_seed(seed)
     return torch.cat([pretrained.sample(obs[i:i + batch], generator=g) for i in range(0, len(obs), batch)])
+
+
+@torch.no_grad()
+def least_used(policy, obs):
+    """FDP's component with the smallest mean router weight on observations `obs` (an index)."""
+    return int(policy.weights(obs).mean(0).argmin())
 
 
 @torch.no_grad()

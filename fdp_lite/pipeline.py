@@ -29,6 +29,7 @@ from .adapt import (
     Rehearsed,
     check_retention,
     fresh_router,
+    least_used,
     most_used,
     pseudo_actions,
     random_source,
@@ -56,10 +57,11 @@ DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-di
 TRAIN_EXTRA = ("suite", "tasks", "budget", "seed", "train_seconds", "steps", "batch", "recipe", "demos_per_task",
                "train_mode")
 OLD_DEMOS = 25     # old-task demonstrations per task a retention strategy reads (fdp_lite.adapt.READS)
-RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored, Rehearsed)
+RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored, Gated, Rehearsed)
+COPIES = ("most_used", "least_used")  # which component an FDP new module copies (adapt_policy's `copy`)
 ADAPT_EXTRA = ("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed", "train_seconds",
                "steps", "batch", "lr", "recipe", "demos_per_task", "trainable_params", "copied_component",
-               "train_mode", "old_data")
+               "train_mode", "old_data", "copy", "new_width")
 
 
 def demo_file(task, episodes, settle=0):
@@ -189,12 +191,15 @@ def _fit_and_save(policy, data, val_demos, s, log, out, seed, progress, desc, ba
 
 
 def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=None, progress=True, settings=None,
-                 demos=10, old_demos=OLD_DEMOS, retention=None, mode="auto"):
+                 demos=10, old_demos=OLD_DEMOS, retention=None, mode="auto", copy="most_used", new_width=None):
     """Adapt the pretrained multitask policy at `checkpoint` to `tasks` (default: the held-out
     split of the checkpoint's suite) with `strategy` (fdp_lite.adapt.STRATEGIES). `settings` (a
     TrainSettings) defaults to the suite's adaptation budget row `budget` with `demos`
     demonstrations per new task, or the strategy's own steps and lr there (`Suite.adapt_settings`),
-    trained in `mode` (fdp_lite.train.TRAIN_MODES). The normalizer stays the pretrained one
+    trained in `mode` (fdp_lite.train.TRAIN_MODES). An FDP new module copies the component the
+    router uses most on the new tasks' observations (`copy` "most_used"; "least_used": the least;
+    "new_module_paper": a random one), of width `new_width` (None: the components'; another width
+    is drawn anew, fdp_lite.adapt.upcycle). The normalizer stays the pretrained one
     (the frozen parts were trained in its units). The strategies that keep the old skills
     (fdp_lite.adapt.RETAINED) read `old_demos` demonstrations per pretraining task (READS: their
     observations, and for "full_replay" their actions too) and weigh their retention term by
@@ -220,6 +225,8 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     if strategy in FDP_ONLY and policy.kind != "fdp":
         raise ValueError(f"strategy: got {strategy!r} for a {policy.kind!r} checkpoint, expected an FDP checkpoint "
                          f"(its retention works through FDP's router)")
+    if copy not in COPIES:
+        raise ValueError(f"copy: got {copy!r}, expected one of {', '.join(COPIES)}")
     if strategy in RETAINED and (isinstance(old_demos, bool) or not isinstance(old_demos, int) or old_demos < 1):
         raise ValueError(f"old_demos: got {old_demos!r}, expected an integer >= 1 (old-task demonstrations whose "
                          f"observations the retention term reads)")
@@ -234,12 +241,17 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
                                                                                           settle)]))
     data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
     source, objective, old_data, pretrained = None, None, None, policy  # pretrained: before upcycling
+    if new_width is not None and (not new_module or policy.kind != "fdp"):
+        raise ValueError(f"new_width: got {new_width!r} for {strategy!r} on a {policy.kind!r} checkpoint, expected "
+                         f"None (a new module's width is an FDP new-module setting)")
+    grow = {"width": new_width, "seed": seed} if new_width is not None else {}
     if strategy == "new_module_paper":  # a random component copied, a new router (fdp_lite.adapt)
         source = random_source(policy, seed)
-        policy = fresh_router(upcycle(policy, source), seed)
+        policy = fresh_router(upcycle(policy, source, **grow), seed)
     elif new_module:
-        source = most_used(policy, data.gather(torch.arange(len(data)))["obs"])
-        policy = upcycle(policy, source, gated=strategy == "new_module_gated")
+        new_obs = data.gather(torch.arange(len(data)))["obs"]
+        source = least_used(policy, new_obs) if copy == "least_used" else most_used(policy, new_obs)
+        policy = upcycle(policy, source, gated=strategy == "new_module_gated", **grow)
     if strategy in RETAINED:  # the old tasks' windows: their observations, and their actions for replay only
         old = concat([load_demos(p) for p in demo_paths(pretrained_on, old_demos, None, progress, settle)])
         windows = SequenceDataset(old, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
@@ -260,7 +272,9 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
         p.requires_grad_(True)
     log = {"suite": suite.name, "tasks": names, "pretrain_tasks": pretrained_on,
            "adapted_from": repo_relative(checkpoint), "policy": policy.kind, "strategy": strategy,
-           "copied_component": source, "budget": budget, "seed": seed, "params": policy.num_params(),
+           "copied_component": source, "new_width": new_width, "budget": budget,
+           "copy": "random" if strategy == "new_module_paper" else copy if new_module else None, "seed": seed,
+           "params": policy.num_params(),
            "trainable_params": sum(p.numel() for p in params), "recipe": policy.extra.get("recipe"),
            "demos_per_task": s.demos, "config": c.to_dict(), "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),

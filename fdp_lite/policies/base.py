@@ -106,10 +106,11 @@ class Policy(nn.Module):
         return torch.cat([state, encoded], dim=-1)
 
     # -- denoiser plumbing ------------------------------------------------------------
-    def make_denoiser(self, members=None):
+    def make_denoiser(self, members=None, width=None):
+        """The denoising network (`members` independent copies; `width`: the MLP's, default config.width)."""
         c = self.config
         if c.net == "mlp":
-            return FiLMResMLP(c.horizon * c.action_dim, self.cond_dim, c.width, c.depth, c.step_dim, members)
+            return FiLMResMLP(c.horizon * c.action_dim, self.cond_dim, width or c.width, c.depth, c.step_dim, members)
         return ConditionalUnet1D(c.action_dim, self.cond_dim, c.unet_dims, c.kernel, c.step_dim, members)
 
     def run_denoiser(self, net, x, t, cond, **kwargs):

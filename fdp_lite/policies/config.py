@@ -36,6 +36,7 @@ class PolicyConfig:
     # FDP
     num_components: int = 4
     added_components: int = 0  # of the K, how many were added by upcycling (fdp_lite.adapt): a network of their own
+    added_width: int = None  # the added components' MLP width (None: width); another width is not a copy
     router_mode: str = "softmax"
     gated: bool = False  # the last (added) component is gated: fdp_lite.policies.fdp.GatedRouter
     router_hidden: int = 256
@@ -71,6 +72,11 @@ class PolicyConfig:
                 not 0 <= self.added_experts < self.num_experts:
             raise ValueError(f"added_experts: got {self.added_experts!r}, expected an integer in "
                              f"[0, num_experts={self.num_experts})")
+        if self.added_width is not None and (isinstance(self.added_width, bool) or not isinstance(
+                self.added_width, int) or self.added_width < 1 or not self.added_components or self.net != "mlp"):
+            raise ValueError(f"added_width: got {self.added_width!r} with added_components={self.added_components}, "
+                             f"net={self.net!r}, expected None, or an integer >= 1 with added components of an MLP "
+                             f"FDP")
         if not isinstance(self.gated, bool) or self.gated and (self.added_components != 1 or
                                                                 self.router_mode != "softmax"):
             raise ValueError(f"gated: got {self.gated!r} with added_components={self.added_components}, router_mode="

@@ -91,7 +91,8 @@ class FactorizedDiffusionPolicy(Policy):
         c = config
         self.components = self.make_denoiser(members=c.num_components - c.added_components)
         # components added by upcycling are a network of their own, so the original ones can stay frozen
-        self.added = self.make_denoiser(members=c.added_components) if c.added_components else None
+        self.added = self.make_denoiser(members=c.added_components, width=c.added_width) if c.added_components \
+            else None
         if c.gated:
             self.router = GatedRouter(self.cond_dim, c.num_components, c.router_hidden, c.learn_temperature)
         else:

@@ -21,6 +21,7 @@ EXPERIMENTS = {
     "metaworld-adapt-tuning": ("adapt_tuning", "metaworld"),
     "arm-retention-tuning": ("retention_tuning", "arm"),
     "metaworld-retention-tuning": ("retention_tuning", "metaworld"),
+    "arm-new-module-tuning": ("new_module_tuning", "arm"),
 }
 # the committed table of each experiment (`reproduce`'s default --out)
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}

@@ -92,6 +92,8 @@ class AdaptJob:
     old_demos: int = OLD_DEMOS   # a retention strategy: old-task demonstrations per task (observations read)
     retention: float = None      # its λ (None: the suite's choice, else fdp_lite.pipeline.RETENTION)
     run_index: int = 0           # adaptation run of this checkpoint: trains with seed + RUN_SEED * run_index
+    copy: str = "most_used"      # an FDP new module: which component it copies (fdp_lite.pipeline.COPIES)
+    new_width: int = None        # an FDP new module: its width (None: the components')
 
     def demos(self):
         if not self.strategy:
@@ -109,10 +111,11 @@ class AdaptJob:
             log = adapt_policy(self.pretrained, self.strategy, list(self.new_tasks), self.budget,
                                self.seed + RUN_SEED * self.run_index, self.out,
                                progress=False, settings=self.settings, old_demos=self.old_demos,
-                               retention=self.retention)
+                               retention=self.retention, copy=self.copy, new_width=self.new_width)
             policy = load_checkpoint(self.out)
             res.update({k: log[k] for k in ("steps", "batch", "lr", "train_seconds", "trainable_params", "params",
                                             "copied_component", "old_data")},
+                       **{k: log[k] for k in ("copy", "new_width") if log[k] not in (None, "most_used")},
                        checkpoint=repo_relative(self.out),
                        final_val_mse=log["val_mse"][-1]["mse"] if log["val_mse"] else None)
         res["new"] = evaluate_tasks(policy, list(self.new_tasks), self.episodes, self.eval_seed, workers=1)
