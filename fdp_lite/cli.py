@@ -21,6 +21,7 @@ POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 # fdp_lite.adapt.STRATEGIES (checked by a test; the CLI does not import torch to list them)
 STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_paper", "new_module_anchored",
               "new_module_gated", "full_distill", "full_replay")
+COPIES = ("most_used", "least_used")  # fdp_lite.pipeline.COPIES (checked by the same test)
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------
@@ -142,6 +143,10 @@ def build_parser():
     p.add_argument("--retention", type=float, default=None,
                    help="new_module_anchored, new_module_gated, full_distill, full_replay: the retention term's "
                         "weight λ (default fdp_lite.pipeline.RETENTION)")
+    p.add_argument("--copy", choices=COPIES, default="most_used",
+                   help="an FDP new module: the component it copies (by router weight on the new tasks)")
+    p.add_argument("--new-width", type=at_least(1), default=None,
+                   help="an FDP new module: its width (default the components'; another width is drawn anew)")
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
     p.add_argument("--seed", type=at_least(0), default=0)
     p.add_argument("--out", default=None,
@@ -394,7 +399,7 @@ def adapt_command(args):
     torch.set_num_threads(args.threads)
     s = check_suite(args.suite, args.tasks) if args.tasks else suite(args.suite)
     log = adapt_policy(args.checkpoint, args.strategy, args.tasks or s.task_names("adapt"), args.budget, args.seed,
-                       args.out, demos=args.demos, mode=args.train_mode,
+                       args.out, demos=args.demos, mode=args.train_mode, copy=args.copy, new_width=args.new_width,
                        **{k: v for k, v in (("old_demos", args.old_demos), ("retention", args.retention))
                           if v is not None})
     last = log["val_mse"][-1]["mse"] if log["val_mse"] else None

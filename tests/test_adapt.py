@@ -287,3 +287,18 @@ def test_the_papers_new_module_starts_from_a_new_router():
     kept = upcycle(fdp, 0).weights(o)
     assert not torch.allclose(a.weights(o), kept, atol=1e-3)
     assert torch.allclose(upcycle(fdp, 0).weights(o)[:, 1:3], fdp.weights(o)[:, 1:3], atol=1e-6)
+
+
+def test_a_new_module_of_another_width_is_drawn_anew_and_seeded(tmp_path):
+    fdp = trained_fdp()
+    wide, again = upcycle(fdp, 1, width=48, seed=3), upcycle(fdp, 1, width=48, seed=3)
+    assert wide.config.added_width == 48 and wide.added.members == 1
+    assert all(torch.equal(a, b) for a, b in zip(wide.state_dict().values(), again.state_dict().values()))
+    assert sum(p.numel() for p in wide.added.parameters()) > sum(p.numel() for p in upcycle(fdp, 1).added.parameters())
+    save_checkpoint(tmp_path / "w.pt", wide, extra={})
+    assert load_checkpoint(tmp_path / "w.pt").config.added_width == 48
+    assert upcycle(fdp, 1, width=CFG.width).config.added_width is None  # the same width: a copy
+    with pytest.raises(ValueError, match=r"width: got 48 for a 'mlp' FDP with 1 added components"):
+        upcycle(wide, 0, width=48)
+    with pytest.raises(ValueError, match=r"added_width: got 48 with added_components=0"):
+        CFG.replace(added_width=48)

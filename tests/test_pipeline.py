@@ -153,6 +153,11 @@ def test_gated_and_paper_adaptation_through_the_pipeline(trained, tmp_path):
     log = adapt_policy(trained["fdp"], "new_module_paper", ["cube-blue"], budget="fast", out=tmp_path / "p.pt",
                        progress=False, demos=3, seed=5)
     assert log["copied_component"] == adapt.random_source(old, 5) and log["old_data"] is None
+    assert log["copy"] == "random"
+    with pytest.raises(ValueError, match=r"copy: got 'best', expected one of most_used, least_used"):
+        adapt_policy(trained["fdp"], "new_module", ["cube-blue"], budget="fast", out=tmp_path / "x.pt", copy="best")
+    with pytest.raises(ValueError, match=r"new_width: got 64 for 'full' on a 'fdp' checkpoint, expected None"):
+        adapt_policy(trained["fdp"], "full", ["cube-blue"], budget="fast", out=tmp_path / "x.pt", new_width=64)
 
 
 @pytest.mark.parametrize("strategy, reads", [("full_replay", "observations and actions"),
@@ -184,8 +189,9 @@ def test_adapt_command_prints_its_summary(trained, tmp_path, capsys):
 def test_bad_adaptation_commands_are_usage_errors(trained, tmp_path, capsys):
     from fdp_lite import cli
     from fdp_lite.adapt import STRATEGIES
+    from fdp_lite.pipeline import COPIES
 
-    assert cli.STRATEGIES == STRATEGIES
+    assert cli.STRATEGIES == STRATEGIES and cli.COPIES == COPIES
     small = save_checkpoint(tmp_path / "small.pt", make_policy("fdp", SMALL), extra={"tasks": ["reach", "stack"]})
     common = ["--tasks", "cube-blue", "--demos", "3", "--budget", "fast", "--out", str(tmp_path / "x.pt")]
     for argv, words in (

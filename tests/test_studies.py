@@ -152,6 +152,20 @@ def test_adaptation_statistics_are_across_runs_and_paired_by_run():
     assert d["new"]["mean"] == pytest.approx(np.mean([0.1, 0.1, 0.1])) and d["new"]["high"] == pytest.approx(0.1)
 
 
+def test_new_module_tuning_plans_its_declared_rows_on_validation_seeds(tmp_path, monkeypatch):
+    from fdp_lite.pipeline import VAL_SEED
+    from fdp_lite.studies import new_module_tuning
+
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
+    new_module_tuning.reproduce("course", tmp_path / "results" / "nm.json", progress=False)
+    assert set(planned) == set(new_module_tuning.ROWS) and {j.eval_seed for j in planned.values()} == {VAL_SEED}
+    got = {name: (j.strategy, j.copy, j.new_width, j.settings.demos) for name, j in planned.items()}
+    assert got["anchored, base"] == ("new_module_anchored", "most_used", None, 10)
+    assert got["anchored, least used copied"][1] == "least_used" and got["anchored, 100 demos"][3] == 100
+    assert got["anchored, new width 512 (drawn anew)"][2] == 512 and got["full, 25 demos"][:2] == ("full", "most_used")
+
+
 def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     """The jobs it would run: every strategy each kind can take, on the paper's 10 demonstrations,
     60 episodes per new task and 20 per old task, from the multitask table's checkpoints."""
