@@ -19,7 +19,7 @@ def colour_batch(b, generator, cfg=CFG):
     the joints are noise, so only the image tells the action."""
     red = torch.rand(b, generator=generator) < 0.5
     rgb = torch.where(red[:, None], torch.tensor([200.0, 30.0, 30.0]), torch.tensor([30.0, 30.0, 200.0]))
-    noise = torch.randn(b, cfg.n_obs_steps, *IMG, generator=generator) * 10
+    noise = torch.randn(b, cfg.n_obs_steps, *cfg.image_shape, generator=generator) * 10
     image = (rgb[:, None, :, None, None] + noise).clamp(0, 255).to(torch.uint8)
     action = torch.where(red, 0.8, -0.8)[:, None, None].expand(b, cfg.horizon, cfg.action_dim).clone()
     action += 0.05 * torch.randn(action.shape, generator=generator)
@@ -62,12 +62,14 @@ def test_image_policy_shapes(kind):
 
 @pytest.mark.parametrize("kind", ["dp", "fdp"])
 def test_a_few_training_steps_lower_the_loss(kind):
+    """On 32 x 32 images (the encoder's code is the same at every size; 84 x 84 trains 7x slower)."""
     torch.manual_seed(0)
-    policy = make_policy(kind, CFG)
+    cfg = CFG.replace(image_shape=(3, 32, 32))
+    policy = make_policy(kind, cfg)
     start = [p.detach().clone() for p in policy.image_encoder.parameters()]
-    held_out = colour_batch(64, torch.Generator().manual_seed(99))
+    held_out = colour_batch(64, torch.Generator().manual_seed(99), cfg)
     before = mean_loss(policy, held_out)
-    result = fit(policy, lambda g: colour_batch(16, g), steps=30, lr=2e-3, warmup=3, progress=False)
+    result = fit(policy, lambda g: colour_batch(16, g, cfg), steps=30, lr=2e-3, warmup=3, progress=False)
     after = mean_loss(result.model, held_out)
     assert len(result.losses) == 30 and torch.isfinite(torch.tensor(result.losses)).all()
     assert after < 0.85 * before, (before, after)  # measured: ~1.1-1.2 → ~0.7-0.8 in 30 steps
