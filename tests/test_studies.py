@@ -150,6 +150,13 @@ def test_adaptation_statistics_are_across_runs_and_paired_by_run():
     d = data["paired"]["fdp/new_module_anchored - fdp/new_module (10 demos)"]
     assert d["old"]["mean"] == pytest.approx(np.mean([0.6, 0.4, 0.6])) and d["old"]["runs"] == 3
     assert d["new"]["mean"] == pytest.approx(np.mean([0.1, 0.1, 0.1])) and d["new"]["high"] == pytest.approx(0.1)
+    # what the notebooks show: one point per row (and the pretrained policy at (0, 1)), one table row each
+    for r in data["rows"].values():
+        r.update(demos=10, trainable_params=1000, new_tasks={"t0": {}, "t1": {}})
+    view = adaptation.retention_summary({k: v for k, v in data.items() if k != "paired"}, 10, {"fdp": "FDP"})
+    assert set(view["points"]) == {"pretrained", "FDP new_module_anchored", "FDP new_module"}
+    assert view["points"]["FDP new_module_anchored"]["y"] == pytest.approx(runs["retention"]["mean"])
+    assert [r["row"] for r in view["rows"]] == list(data["rows"]) and len(view["paired"]) == 1
 
 
 def test_new_module_tuning_plans_its_declared_rows_on_validation_seeds(tmp_path, monkeypatch):

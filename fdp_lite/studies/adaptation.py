@@ -185,6 +185,41 @@ def add_statistics(data):
     data["paired"] = paired
 
 
+def retention_summary(data, demos, names=None):
+    """What notebooks 07 and 09 show of an adaptation table at `demos` demonstrations per new task:
+    {"points": label -> {x: new-task success, y: retention, their run-level intervals, radius: grows
+    with the trainable parameters} (the pretrained policy at (0, 1)) for plots.errorbars, "rows": one
+    per table row (mean [95% t-interval] of the new tasks, each new task, retention, the old tasks;
+    trainable parameters; the old data read), "paired": the paired differences at `demos`}. The
+    statistics are computed here when the table predates them (add_statistics)."""
+    data = json.loads(json.dumps(data))  # a copy: the caller's table stays as read
+    add_statistics(data)
+    names = names or {}
+
+    def interval(s):
+        return f"{s['mean']:.2f} [{s['low']:.2f}, {s['high']:.2f}]" if s["low"] is not None else f"{s['mean']:.2f}"
+
+    points, rows = {"pretrained": {"x": 0.0, "y": 1.0, "radius": 0.01}}, []
+    for name, r in data["rows"].items():
+        s = r.get("runs")
+        if r["demos"] != demos or not s or "retention" not in s:
+            continue
+        points[f"{names.get(r['kind'], r['kind'])} {r['strategy']}"] = {
+            "x": s["new"]["mean"], "y": s["retention"]["mean"], "x_interval": (s["new"]["low"], s["new"]["high"]),
+            "y_interval": (s["retention"]["low"], s["retention"]["high"]),
+            "radius": 0.004 * np.log10(max(r.get("trainable_params", 10), 10))}
+        old_data = r["per_seed"][0].get("old_data") or {}
+        rows.append({"row": name, "runs": s["new"]["runs"], "new tasks": interval(s["new"]),
+                     **{t: interval(s[t]) for t in r["new_tasks"]}, "retention": interval(s["retention"]),
+                     "old tasks": interval(s["old"]), "trainable": f"{r.get('trainable_params', 0):,}",
+                     "old data read": f"{old_data['reads']}, {old_data['demos_per_task']} demos/task" if old_data
+                     else "none"})
+    paired = [{"a - b": pair, "runs": d["new"]["runs"], "new tasks": interval(d["new"]),
+               "old tasks": interval(d["old"])} for pair, d in data.get("paired", {}).items()
+              if pair.endswith(f"({demos} demos)")]
+    return {"points": points, "rows": rows, "paired": paired}
+
+
 def same(entry, **want):
     return all(entry.get(k) == v for k, v in want.items())
 
