@@ -29,7 +29,9 @@ Strategies (`STRATEGIES`), as in the paper's adaptation study:
   upcycling as the paper cites it (sparse upcycling) starts a new, randomly initialized router, so
   this strategy does (`fresh_router`, seeded), and copies a component drawn at random (seeded),
   where "new_module" copies the most used one and keeps the pretrained router with one more output
-  (function-preserving). Everything else (what trains, steps, data) is "new_module"'s;
+  (function-preserving). SDP and MoDE keep their gates, extended as by "new_module" (the paper's MoE
+  baselines keep their gating networks); their copied experts are drawn at random. Everything else
+  (what trains, steps, data) is "new_module"'s;
 - "full_distill" (every kind; beyond the paper): "full" plus λ times the policy's own diffusion loss on
   old-task observations paired with the pretrained policy's actions there (one chunk sampled per
   observation window before training: distillation through the pretrained policy's samples, the same
