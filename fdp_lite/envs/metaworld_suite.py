@@ -181,6 +181,9 @@ ADAPT_BUDGET = {
     "course": dict(steps=1000, batch=128, lr=1e-3, val_points=10),
     "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
 }
+# The strategies that keep the old skills (fdp_lite.adapt.RETAINED) are not tuned on MetaWorld yet
+# (declared before their first MetaWorld result): no `retention` or `adapt_own` rows, so each trains at
+# λ = 1 (fdp_lite.pipeline.RETENTION) with the course row above, reading 25 demonstrations per old task.
 # the adaptation study: the paper's 10 demonstrations and 60 episodes per new task; the old tasks'
 # forgetting, beyond the paper, on 20
 ADAPTATION = {"fast": dict(demos=(3,), episodes=3, old_episodes=2),
