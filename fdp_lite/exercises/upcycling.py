@@ -85,6 +85,18 @@ def _random_fdps(seed):
     return out
 
 
+def _cases(seed, policy, batch):
+    """The random FDPs with their observations, and `policy` (if given) with `batch` observations drawn
+    inside its normalizer's range."""
+    cases = _random_fdps(seed)
+    if policy is not None:
+        c = policy.config
+        obs = policy.normalizer.unnormalize(
+            torch.rand(batch, c.n_obs_steps, c.obs_dim, generator=torch.Generator().manual_seed(seed)) * 2 - 1, "obs")
+        cases.append((policy.eval(), obs))
+    return cases
+
+
 def _with_router(policy, source, weight, bias):
     new = upcycle(policy, source)
     with torch.no_grad():
@@ -101,12 +113,7 @@ def check_upcycle_router(fn, policy=None, seed=0):
     """fn(weight, bias, source, divisor) -> (weight, bias) of the upcycled router's last layer; the
     upcycled policy must sample the old policy's chunks (same noise) to 1e-5."""
     name = "upcycle_router"
-    cases = _random_fdps(seed)
-    if policy is not None:
-        c = policy.config
-        obs = policy.normalizer.unnormalize(
-            torch.rand(4, c.n_obs_steps, c.obs_dim, generator=torch.Generator().manual_seed(seed)) * 2 - 1, "obs")
-        cases.append((policy.eval(), obs))
+    cases = _cases(seed, policy, 4)
     for j, (pol, obs) in enumerate(cases):
         k = pol.num_components
         last = pol.router.net[2]
@@ -170,12 +177,7 @@ def check_retention_term(fn, policy=None, seed=0):
     """fn(weights (B, K+1), pretrained_weights (B, K)) -> the retention term, against
     fdp_lite.adapt.retention_loss on upcycled policies whose routers moved."""
     name = "retention_term"
-    cases = _random_fdps(seed)
-    if policy is not None:
-        c = policy.config
-        obs = policy.normalizer.unnormalize(
-            torch.rand(6, c.n_obs_steps, c.obs_dim, generator=torch.Generator().manual_seed(seed)) * 2 - 1, "obs")
-        cases.append((policy.eval(), obs))
+    cases = _cases(seed, policy, 6)
     g = torch.Generator().manual_seed(seed + 7)
     for j, (pol, obs) in enumerate(cases):
         k = pol.num_components
