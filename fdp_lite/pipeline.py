@@ -227,6 +227,9 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
                          f"(its retention works through FDP's router)")
     if copy not in COPIES:
         raise ValueError(f"copy: got {copy!r}, expected one of {', '.join(COPIES)}")
+    if new_width is not None and (not new_module or policy.kind != "fdp"):
+        raise ValueError(f"new_width: got {new_width!r} for {strategy!r} on a {policy.kind!r} checkpoint, expected "
+                         f"None (a new module's width is an FDP new-module setting)")
     if strategy in RETAINED and (isinstance(old_demos, bool) or not isinstance(old_demos, int) or old_demos < 1):
         raise ValueError(f"old_demos: got {old_demos!r}, expected an integer >= 1 (old-task demonstrations whose "
                          f"observations the retention term reads)")
@@ -241,9 +244,6 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
                                                                                           settle)]))
     data = SequenceDataset(train_demos, c.n_obs_steps, c.horizon, c.n_action_steps, c.action_space)
     source, objective, old_data, pretrained = None, None, None, policy  # pretrained: before upcycling
-    if new_width is not None and (not new_module or policy.kind != "fdp"):
-        raise ValueError(f"new_width: got {new_width!r} for {strategy!r} on a {policy.kind!r} checkpoint, expected "
-                         f"None (a new module's width is an FDP new-module setting)")
     grow = {"width": new_width, "seed": seed} if new_width is not None else {}
     if strategy == "new_module_paper":  # a random component copied, a new router (fdp_lite.adapt)
         source = random_source(policy, seed)

@@ -185,6 +185,11 @@ def add_statistics(data):
     data["paired"] = paired
 
 
+def interval(s):
+    """A run_interval / paired_difference result as text: "mean [low, high]", or the mean of one run."""
+    return f"{s['mean']:.2f} [{s['low']:.2f}, {s['high']:.2f}]" if s["low"] is not None else f"{s['mean']:.2f} (1 run)"
+
+
 def retention_summary(data, demos, names=None):
     """What notebooks 07 and 09 show of an adaptation table at `demos` demonstrations per new task:
     {"points": label -> {x: new-task success, y: retention, their run-level intervals, radius: grows
@@ -195,9 +200,6 @@ def retention_summary(data, demos, names=None):
     data = json.loads(json.dumps(data))  # a copy: the caller's table stays as read
     add_statistics(data)
     names = names or {}
-
-    def interval(s):
-        return f"{s['mean']:.2f} [{s['low']:.2f}, {s['high']:.2f}]" if s["low"] is not None else f"{s['mean']:.2f}"
 
     points, rows = {"pretrained": {"x": 0.0, "y": 1.0, "radius": 0.01}}, []
     for name, r in data["rows"].items():
