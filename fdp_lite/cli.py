@@ -81,6 +81,8 @@ def build_parser():
                    help="the budget the notebook runs at (default fast: the checks do not depend on it)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--list", action="store_true", help="list every exercise of the course and what its check tries")
+    p.add_argument("--check-references", action="store_true",
+                   help="for the course's authors: also grade the reference answer at each check (a column)")
     p = sub.add_parser("bench", help="performance figures, measured side by side")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--repeats", type=at_least(1), default=30)
@@ -209,11 +211,12 @@ def grade_command(args):
         return 0
     if not args.notebook:
         raise ValueError("notebook: got none, expected a notebook path (or --list)")
-    result = grade(args.notebook, args.budget)
+    result = grade(args.notebook, args.budget, check_references=args.check_references)
     if args.json:
         print(json.dumps(result, indent=1, ensure_ascii=False))
     else:
-        table([{k: r[k] for k in ("exercise", "status", "message")} for r in result["exercises"]],
+        table([{**{k: r[k] for k in ("exercise", "status", "message")},
+                **({"reference": r["reference"]["status"]} if "reference" in r else {})} for r in result["exercises"]],
               title=f"{result['notebook']}: {sum(r['status'] == 'passed' for r in result['exercises'])} of "
                     f"{len(result['exercises'])} exercises passed")
         if result["status"] != "ok":

@@ -5,6 +5,8 @@ temporary build folder) with FDP_GRADE_FILE set, so that every exercise check th
 records its result there, and reports each of the notebook's exercises: passed, wrong (with
 the check's hint), not attempted yet, or not run (its check cell was deleted, or the notebook
 stopped before it). The exit code is 0 only when the notebook ran and every exercise passed.
+`--check-references` (for the course's authors) also grades the course's reference answer at each
+check, with the notebook's own arguments (a "reference" status per exercise).
 
 Exercise cells are the code cells tagged `exercise`: each holds the stub(s) the learner fills in.
 `fill_solutions` pastes the course's reference answers into them (the tests grade every notebook
@@ -18,7 +20,7 @@ import tempfile
 from pathlib import Path
 
 from .course import run_notebook
-from .exercises._check import GRADE_FILE, REGISTRY, for_notebook
+from .exercises._check import CHECK_REFERENCES, GRADE_FILE, REGISTRY, for_notebook
 
 TAG = "exercise"
 
@@ -61,13 +63,14 @@ def fill_solutions(nb):
     return nb
 
 
-def grade(path, budget="fast", out_dir=None, inline_plots=False, env=None):
+def grade(path, budget="fast", out_dir=None, inline_plots=False, env=None, check_references=False):
     """Execute a notebook and collect its exercises' results.
 
     Returns {"notebook", "status" (the run's: ok / FAILED), "error", "seconds", "headline", "exercises":
     [{"exercise", "status", "message", "what"}], "passed": bool}. The executed notebook is written to
     `out_dir` (default: a temporary folder, removed). `inline_plots` and `env` (more variables for the
-    kernel) go to the course runner, as in `run_notebook`.
+    kernel) go to the course runner, as in `run_notebook`. `check_references`: each row also gets
+    "reference", {"status", "message"} of the reference answer at the same check (or not run).
     """
     path = Path(path)
     if not path.is_file():
@@ -78,17 +81,22 @@ def grade(path, budget="fast", out_dir=None, inline_plots=False, env=None):
         # the graded run writes its outputs (plots, pages, checkpoints) into the temporary folder:
         # grading leaves the learner's build/ alone, and two grades can run side by side
         run = run_notebook(path, budget, out_dir=Path(out_dir or tmp), inline_plots=inline_plots,
-                           env={**(env or {}), GRADE_FILE: str(results), "FDP_BUILD_DIR": str(Path(tmp) / "build")})
-        got = {}
+                           env={**(env or {}), GRADE_FILE: str(results), "FDP_BUILD_DIR": str(Path(tmp) / "build"),
+                                **({CHECK_REFERENCES: "1"} if check_references else {})})
+        got = {"answer": {}, "reference": {}}
         if results.exists():
             for line in results.read_text().splitlines():
                 r = json.loads(line)
-                got[r["exercise"]] = r  # the last run of a check counts
+                got[r["of"]][r["exercise"]] = r  # the last run of a check counts
+    not_run = {"status": "not run", "message": "its check did not run (cell deleted, or the notebook stopped "
+                                               "before it)"}
     rows = []
     for ex in expected:
-        r = got.get(ex.name, {"status": "not run", "message": "its check did not run (cell deleted, or the "
-                                                            "notebook stopped before it)"})
+        r = got["answer"].get(ex.name, not_run)
         rows.append({"exercise": ex.name, "status": r["status"], "message": r["message"], "what": ex.what})
+        if check_references:
+            ref = got["reference"].get(ex.name, not_run)
+            rows[-1]["reference"] = {"status": ref["status"], "message": ref["message"]}
     ok = run["status"] == "ok" and bool(rows) and all(r["status"] == "passed" for r in rows)
     return {"notebook": path.stem, "status": run["status"], "error": run["error"], "seconds": run["seconds"],
             "headline": run["headline"], "exercises": rows, "passed": ok}

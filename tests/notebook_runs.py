@@ -2,10 +2,14 @@
 (tests/test_notebooks.py; tests/test_browser.py's exported page):
 
 - `committed`: the notebook as committed (every exercise a stub), graded through the command a learner
-  runs, `python -m fdp_lite grade NB` (its table; exit code 1), the executed notebook kept;
-- `answered`: a copy with the course's reference answers pasted into its exercise cells, up to the
-  check of its last exercise (the rest runs in the committed variant), graded with `--json` (exit
-  code 0 when every exercise passed).
+  runs, `python -m fdp_lite grade NB --check-references` (its table; exit code 1): each check also
+  grades the course's reference answer there, with the notebook's own arguments; the executed
+  notebook kept;
+- `answered` (notebook 00 only, ANSWERED: the grader's pass path end to end): a copy with the course's
+  reference answers pasted into its exercise cells, up to the check of its last exercise (the rest
+  runs in the committed variant), graded with `--json` (exit code 0 when every exercise passed).
+  That the pasted cells of every other notebook define answers that pass is tested in-process
+  (tests/test_notebooks.py), and the checks on the notebooks' own arguments by the committed runs.
 
 Each run is the command (with the grade options a test needs) in one of two worker processes, so runs
 go on in the background while other tests run: the session's `notebook_runs` fixture
@@ -26,7 +30,13 @@ from pathlib import Path
 
 import nbformat
 
-VARIANTS = ("committed", "answered")
+ANSWERED = ("00_tools_tour",)  # the notebooks also run with the reference answers pasted in
+
+
+def variants(stem):
+    return ("committed", "answered") if stem in ANSWERED else ("committed",)
+
+
 # grade options of a notebook's committed run, beyond the command's (notebook, budget)
 COMMITTED_OPTIONS = {"03": {"inline_plots": True, "env": {"RERUN_NOTEBOOK_ASSET": "serve-local"}}}
 
@@ -49,7 +59,7 @@ class Graded:
 @dataclass
 class Runs:
     committed: Graded
-    answered: Graded
+    answered: Graded = None  # ANSWERED notebooks only
 
 
 class NotebookRuns:
@@ -57,7 +67,7 @@ class NotebookRuns:
     two worker processes (spawned: each imports the course's modules once, for all its runs)."""
 
     def __init__(self, stems, root):
-        self.root, self.order = Path(root), [(s, v) for s in stems for v in VARIANTS]
+        self.root, self.order = Path(root), [(s, v) for s in stems for v in variants(s)]
         self.done, self.started = {}, set()
         self.running = self.waiting = self.paused = 0
         self.cond = threading.Condition()
@@ -66,8 +76,8 @@ class NotebookRuns:
         threading.Thread(target=self._schedule, daemon=True).start()
 
     def get(self, stem):
-        """Notebook `stem`'s two runs; waits for them (its runs go first, two at a time meanwhile)."""
-        keys = [(stem, v) for v in VARIANTS]
+        """Notebook `stem`'s runs; waits for them (its runs go first, two at a time meanwhile)."""
+        keys = [(stem, v) for v in variants(stem)]
         with self.cond:
             self.order += [k for k in keys if k not in self.started and k not in self.order]  # unplanned
             self.order.sort(key=lambda k: k[0] != stem)  # stable: this notebook's runs first
@@ -76,7 +86,7 @@ class NotebookRuns:
             while not all(k in self.done for k in keys):
                 self.cond.wait()
             self.waiting -= 1
-        runs = {v: self.done[(stem, v)] for v in VARIANTS}
+        runs = {v: self.done[(stem, v)] for v in variants(stem)}
         for r in runs.values():
             if isinstance(r, Exception):
                 raise r
@@ -152,11 +162,11 @@ def _graded(stem, variant, root):
         argv = ["grade", str(filled), "--json"]
     else:
         options.update(COMMITTED_OPTIONS.get(fdp_lite.grade.notebook_number(path), {}))
-        argv = ["grade", str(path)]
+        argv = ["grade", str(path), "--check-references"]
     real_grade, result, printed = fdp_lite.grade.grade, {}, io.StringIO()
 
-    def keeping(notebook, budget="fast"):  # what the command calls: grade(args.notebook, args.budget)
-        result.update(real_grade(notebook, budget, **options))
+    def keeping(notebook, budget="fast", **given):  # what the command calls: grade(args.notebook, args.budget, ...)
+        result.update(real_grade(notebook, budget, **given, **options))
         return result
 
     fdp_lite.grade.grade = keeping

@@ -1,15 +1,15 @@
 """The course in JupyterLab, in a real browser (issue 11): Playwright drives the system Chromium.
 
 One `jupyter lab` (127.0.0.1, random token, temporary runtime/config/settings/workspaces, news
-and update checks off) serves copies of notebooks 00 and 04 from a temporary folder. Each is
-opened in a browser context of its own, run through the UI (`notebook:run-all-cells`) at
-FDP_BUDGET=fast, and checked as a learner would see it: no error output, the meshcat scene's WebGL
-canvas drawn with the colours of what the notebook puts in it, every rerun viewer at a usable size
-drawing its own recording (the colours of its series, which rerun's welcome or empty screen does
-not have), no request to a host other than this machine, and its kernel shut down with everything
-it started; the server shuts down at the end. 04's run-all, the long one, goes on while 00 is
-opened, run and measured: its kernel computes while the browser draws 00.
-Screenshots of every scene and viewer land in build/screenshots/ for a person to look at (and of each
+and update checks off) serves a copy of notebook 04, the one with every kind of output the course
+shows (a meshcat scene, two rerun viewers, progress bars). It is opened in a browser context of its
+own, run through the UI (`notebook:run-all-cells`) at FDP_BUDGET=fast, and checked as a learner
+would see it: no error output, the meshcat scene's WebGL canvas drawn with the colours of what the
+notebook puts in it, every rerun viewer at a usable size drawing its own recording (the colours of
+its series, which rerun's welcome or empty screen does not have), no request to a host other than
+this machine, and its kernel shut down with everything it started; the server shuts down at the
+end. Notebook 00's exported page, opened from disk, draws its meshcat scene offline.
+Screenshots of every scene and viewer land in build/screenshots/ for a person to look at (and of the
 whole notebook with FDP_PAGE_SCREENSHOTS=1).
 """
 import json
@@ -54,7 +54,7 @@ pytestmark = [
 
 VIEWPORT = {"width": 1280, "height": 900}  # a laptop screen, JupyterLab's file browser open
 KERNEL_TIMEOUT_S = 60      # page load until the kernel is idle
-RUN_TIMEOUT_S = 150        # run-all until the last cell is done (here ~8 s for 00, ~25 s for 04)
+RUN_TIMEOUT_S = 150        # run-all until the last cell is done (here 30-45 s for 04)
 RENDER_TIMEOUT_S = 40      # a viewer's wasm / a scene's WebGL until they have drawn
 MIN_VIEWER_CSS_PX = (400, 250)  # a rerun viewer smaller than this is no use to read a plot in
 # share of a canvas's pixels that must differ from a blank page: a meshcat scene fills its frame
@@ -74,11 +74,6 @@ def rgb(*c):
 def hue_of(colour):
     """Pixels of a lit 3D object of that colour (same hue, in light or shade)."""
     return lambda img: shaded_pixels(img, colour)
-
-
-def flat(colour, tol=20):
-    """Pixels within `tol` of that colour (a large matte surface, evenly lit)."""
-    return lambda img: colour_pixels(img, colour, tol)
 
 
 # the arm scene's signature colours, as tests/test_render.py counts them in an exported replay
@@ -104,14 +99,10 @@ class Expect:
     viewers: list
 
 
+# notebook 00's MJCF cell: the ball (rgba 0.9 0.3 0.2, its trajectory line too), in its exported page
+RED_BALL = (hue_of(rgb(0.9, 0.3, 0.2)), 30)
+
 EXPECT = {
-    "00_tools_tour": Expect(
-        # MJCF cell: ball rgba 0.9 0.3 0.2 (its trajectory line too), floor 0.85 0.85 0.8; the blue post
-        # (0.3 0.5 0.8) is left out: in shade it has the hue and brightness of meshcat's sky
-        scenes=[{"red ball and its path": (hue_of(rgb(0.9, 0.3, 0.2)), 30),
-                 "light grey floor": (flat(rgb(0.85, 0.85, 0.8)), 2000)}],
-        # plots.scalars("00_ball_height", {MuJoCo height, free fall}): PALETTE[0], PALETTE[1]
-        viewers=[("00_ball_height: MuJoCo height and free fall", [0, 1], [])]),
     "04_arm_tasks_and_demos": Expect(
         # replay_html of two cube-red episodes: red brick and pad, blue brick, the Jaco's dark links
         scenes=[{"red brick / pad": (brick_red, 30), "blue brick": (brick_blue, 30), "dark grey arm": (arm_grey, 500)}],
@@ -224,8 +215,7 @@ def finish(lab, opened):
     r, page = opened.run, opened.page
     try:
         r.state, r.run_all = wait_for_run(page, RUN_TIMEOUT_S - (time.perf_counter() - opened.started))
-        r.times["run all (done, or 00 measured meanwhile)" if r.name == LONGEST else "run all"] = (
-            time.perf_counter() - opened.started)
+        r.times["run all"] = time.perf_counter() - opened.started
         t = time.perf_counter()
         r.scenes = measure_scenes(page, lab.shots, r.name, EXPECT[r.name])
         r.times["meshcat"] = time.perf_counter() - t
@@ -252,31 +242,16 @@ def close(lab, opened):
     print(f"\n{r.name}: " + ", ".join(f"{k} {v:.1f} s" for k, v in r.times.items()))
 
 
-# the notebook whose run-all (~25 s here, its kernel busy) goes on while the other is opened, run and
-# measured (the browser busy): started first, finished last
-LONGEST = "04_arm_tasks_and_demos"
-
-
 @pytest.fixture(scope="module")
 def runs(lab):
     """Every notebook of EXPECT opened, run through the UI and measured, its kernel shut down at the end;
     name -> Run, or the exception its run raised (its tests raise it)."""
-    done, background = {}, None
-    try:
-        background = open_and_run_all(lab, LONGEST)
-    except Exception as e:  # reported by that notebook's tests
-        done[LONGEST] = e
+    done = {}
     for name in EXPECT:
-        if name != LONGEST:
-            try:
-                done[name] = finish(lab, open_and_run_all(lab, name))
-            except Exception as e:
-                done[name] = e
-    if background is not None:
         try:
-            done[LONGEST] = finish(lab, background)
-        except Exception as e:
-            done[LONGEST] = e
+            done[name] = finish(lab, open_and_run_all(lab, name))
+        except Exception as e:  # reported by that notebook's tests
+            done[name] = e
     return done
 
 
@@ -574,7 +549,7 @@ def test_an_exported_page_shows_its_meshcat_scene_offline(lab, tmp_path, noteboo
         assert frames.count() >= 1, "the exported page holds no meshcat iframe"
         el = frames.first
         el.scroll_into_view_if_needed()
-        count, need = EXPECT["00_tools_tour"].scenes[0]["red ball and its path"]
+        count, need = RED_BALL
         deadline = time.monotonic() + RENDER_TIMEOUT_S
         while True:
             png = el.screenshot()

@@ -48,6 +48,38 @@ def test_a_stub_is_not_attempted_and_the_notebook_goes_on_with_the_reference(nam
     assert (rec["exercise"], rec["status"], rec["notebook"]) == (name, "not attempted", check.notebook)
 
 
+def test_checking_references_grades_the_reference_too_and_keeps_the_random_streams(tmp_path, monkeypatch, capsys):
+    """FDP_CHECK_REFERENCES=1: the check records the reference's result beside the answer's and prints
+    nothing more; a reference that fails is recorded wrong, and what it drew from the global random
+    streams is given back."""
+    import torch
+
+    from fdp_lite.exercises._check import CHECK_REFERENCES
+
+    monkeypatch.setenv(GRADE_FILE, str(tmp_path / "grade.jsonl"))
+    monkeypatch.setenv(CHECK_REFERENCES, "1")
+    check = REGISTRY["compose_eps"]
+    namespace = {}
+    exec("def compose_eps(*args, **kwargs):\n    raise NotImplementedError", namespace)
+    assert check(namespace["compose_eps"]) is check.solution
+    assert capsys.readouterr().out.count("exercise 'compose_eps'") == 1
+
+    def drawing(*args, **kwargs):  # a reference gone wrong, drawing from torch's and NumPy's global streams
+        return torch.rand(()) + np.random.rand()
+
+    monkeypatch.setattr(check, "solution", drawing)
+    torch.manual_seed(5)
+    np.random.seed(5)
+    check(namespace["compose_eps"])
+    after = torch.rand(()), np.random.rand()
+    torch.manual_seed(5)
+    np.random.seed(5)
+    assert after == (torch.rand(()), np.random.rand())
+    lines = [json.loads(line) for line in (tmp_path / "grade.jsonl").read_text().splitlines()]
+    assert [(r["of"], r["status"]) for r in lines] == [("reference", "passed"), ("answer", "not attempted"),
+                                                       ("reference", "wrong"), ("answer", "not attempted")]
+
+
 def test_an_answer_the_check_cannot_use_is_wrong_not_a_crash(capsys):
     from fdp_lite.exercises import upcycling
 

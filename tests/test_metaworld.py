@@ -27,6 +27,22 @@ def test_a_seed_is_one_episode_and_seed_blocks_are_other_variations():
         env.reset(seed=-1)
 
 
+def test_variations_kept_on_disk_are_metaworlds_own(tmp_path, monkeypatch):
+    """A block of variations read back from build/cache/ is the Task list MetaWorld's MT1 makes; a
+    file that does not unpickle is made again."""
+    import metaworld
+
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path))
+    monkeypatch.setattr(mw, "_VARIATIONS", {})
+    made = mw.variations("door-close", 7)
+    [path] = (tmp_path / "cache").glob("metaworld-*/door-close_7.pkl")
+    monkeypatch.setattr(mw, "_VARIATIONS", {})
+    assert mw.variations("door-close", 7) == made == metaworld.MT1("door-close-v3", seed=7).train_tasks
+    path.write_bytes(b"cut off")
+    monkeypatch.setattr(mw, "_VARIATIONS", {})
+    assert mw.variations("door-close", 7) == made and path.read_bytes() != b"cut off"
+
+
 def test_demonstrations_keep_only_successes_and_record_the_expert_rate(tmp_path):
     s = collect("window-close", 2, seed=0, out=tmp_path / "w.npz", progress=False)
     assert s["successes"] == 2 and 0 < s["expert_success_rate"] <= 1 and s["episodes_tried"] >= 2

@@ -1,8 +1,10 @@
-"""Every notebook runs top to bottom at the fast budget, through the course runner itself: as
-committed (every exercise a stub: 'not attempted', and the notebook goes on with the reference
-answers; `grade` exits 1) and with the reference answers pasted into its exercise cells (`grade`
-passes, exit 0). Each variant runs once per session (tests/notebook_runs.py); the tests on what a
-run leaves (its exported page, its saved size with inline plots) read those runs."""
+"""Every notebook runs top to bottom at the fast budget, through the course runner itself, as committed
+(every exercise a stub: 'not attempted', and the notebook goes on with the reference answers; `grade`
+exits 1), each check also grading the course's reference answer on the notebook's own arguments
+(`--check-references`: all pass). Every exercise cell with the reference answers pasted in defines
+answers that pass their checks, and notebook 00 with them pasted in passes `grade` (exit 0). Each
+run is made once per session (tests/notebook_runs.py); the tests on what a run leaves (its exported
+page, its saved size with inline plots) read those runs."""
 import json
 import re
 
@@ -11,8 +13,8 @@ import pytest
 
 from fdp_lite.__main__ import main
 from fdp_lite.course import export_html, notebooks
-from fdp_lite.exercises._check import for_notebook
-from fdp_lite.grade import exercise_cells, notebook_number
+from fdp_lite.exercises._check import REGISTRY, for_notebook
+from fdp_lite.grade import exercise_cells, fill_solutions, notebook_number
 
 # the fast budget's promise: seconds per notebook (here 3-24 s each, two kernels side by side on 2 cores)
 NOTEBOOK_LIMIT_S = 60
@@ -20,11 +22,10 @@ NOTEBOOK_LIMIT_S = 60
 
 @pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.notebook_run(p.stem)) for p in notebooks()],
                          ids=lambda p: p.stem)
-def test_notebook_runs_as_committed_and_with_the_reference_answers(path, notebook_runs):
-    """Two runs side by side, one kernel per core, each through `python -m fdp_lite grade`: the committed
-    notebook (every exercise 'not attempted', in the notebook's output and in the command's table;
-    exit code 1) and a copy with the reference answers pasted in (--json: every exercise 'passed',
-    exit code 0)."""
+def test_notebook_runs_as_committed_and_its_reference_answers_pass_in_it(path, notebook_runs):
+    """The committed notebook through `python -m fdp_lite grade --check-references`: every exercise 'not
+    attempted' (in the notebook's output and in the command's table; exit code 1), and at each check the
+    course's reference answer, given the notebook's own arguments, passes."""
     runs = notebook_runs.get(path.stem)
     result = runs.committed.result
     assert result["status"] == "ok", result["error"]
@@ -35,10 +36,33 @@ def test_notebook_runs_as_committed_and_with_the_reference_answers(path, noteboo
     assert runs.committed.output_text().count("[not attempted yet] exercise") == len(result["exercises"])
     rows = [line for line in runs.committed.out.splitlines() if "not attempted" in line]
     assert runs.committed.code == 1 and len(rows) == len(result["exercises"]), runs.committed.out
-    assert all(r["exercise"] in line for r, line in zip(result["exercises"], rows)), runs.committed.out
+    assert all(r["exercise"] in line and "passed" in line for r, line in zip(result["exercises"], rows)), (
+        runs.committed.out)  # the reference column
+    wrong = {r["exercise"]: r["reference"] for r in result["exercises"] if r["reference"]["status"] != "passed"}
+    assert not wrong, f"{path.stem}: reference answers that do not pass in the notebook: {wrong}"
+
+
+@pytest.mark.notebook_run("00_tools_tour")
+def test_a_notebook_with_the_reference_answers_pasted_in_passes_grade(notebook_runs):
+    """Notebook 00 with its exercise cells filled by `fill_solutions`, up to its last check, through
+    `python -m fdp_lite grade --json`: every exercise 'passed', exit code 0."""
+    runs = notebook_runs.get("00_tools_tour")
     with_answers = json.loads(runs.answered.out)
-    assert [r["status"] for r in with_answers["exercises"]] == ["passed"] * len(result["exercises"]), with_answers
-    assert runs.answered.code == 0 and with_answers["status"] == "ok"
+    assert [r["status"] for r in with_answers["exercises"]] == ["passed"] * len(runs.committed.result["exercises"])
+    assert runs.answered.code == 0 and with_answers["status"] == "ok", with_answers
+
+
+@pytest.mark.parametrize("path", notebooks(), ids=lambda p: p.stem)
+def test_each_pasted_exercise_cell_defines_answers_that_pass(path):
+    """What `fill_solutions` pastes into each exercise cell (the reference's source and the imports it
+    needs), run on its own: it defines the exercise's functions, and each passes its check."""
+    nb = fill_solutions(nbformat.read(path, as_version=4))
+    for cell, names in exercise_cells(nb):
+        namespace = {}
+        exec(compile(cell.source, f"{path.stem} exercise cell", "exec"), namespace)
+        for name in names:
+            check = REGISTRY[name]
+            assert check(namespace[name], strict=True) is namespace[name]
 
 
 def test_notebooks_are_committed_clean_with_stubs():

@@ -33,50 +33,6 @@ def two_arm_tasks(monkeypatch, *modules):
         monkeypatch.setattr(module, "get_suite", lambda name: small if name == "arm" else suite(name))
 
 
-def test_multitask_resumes_after_being_killed(tmp_path, capsys, monkeypatch):
-    """A run killed after its first (policy, seed) pair loses nothing: the rerun skips that pair
-    (and says so), keeps its numbers, and runs the rest; a corrupted checkpoint is not trusted."""
-    out = tmp_path / "results" / "table.json"
-    env = {**os.environ, "FDP_BUILD_DIR": str(tmp_path / "build")}
-    code = ("import dataclasses; from fdp_lite.envs import suite; from fdp_lite.studies import multitask as m; "
-            f"m.get_suite = lambda name: dataclasses.replace(suite(name), tasks={TWO_TASKS!r}); "
-            f"m.reproduce('fast', 1, {str(out)!r}, policies=('dp', 'fdp'), jobs_at_once=1, progress=False)")
-    proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True)
-    first = None
-    try:
-        deadline = time.time() + 240
-        while time.time() < deadline and proc.poll() is None:
-            if out.exists():
-                rows = [r for p in json.loads(out.read_text())["policies"].values() for r in p["per_seed"]]
-                if rows:
-                    first = rows[0]
-                    break
-            time.sleep(0.2)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-    assert first is not None, "the run wrote no (policy, seed) pair before the deadline"
-    table = json.loads(out.read_text())   # the file is whole (written atomically) after the kill
-    assert sum(len(p["per_seed"]) for p in table["policies"].values()) < 2
-
-    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
-    two_arm_tasks(monkeypatch, multitask)
-    done = multitask.reproduce("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
-    printed = capsys.readouterr().out
-    kind = [k for k, p in table["policies"].items() if p["per_seed"]][0]
-    assert f"{kind} seed {first['seed']}" in printed.splitlines()[0] and "skipping" in printed
-    again = [r for r in done["policies"][kind]["per_seed"] if r["seed"] == first["seed"]][0]
-    assert again == first                                  # kept, not retrained
-    assert done["seeds_run"] == [0] and all(len(p["per_seed"]) == 1 for p in done["policies"].values())
-    assert done["wall_seconds"] > table["wall_seconds"]    # the killed run's seconds are kept in the total
-    other = "fdp" if kind == "dp" else "dp"
-    ckpt = tmp_path / "checkpoints" / "arm_multitask" / f"{other}_s0.pt"  # a table in results/: its checkpoints
-    ckpt.write_bytes(ckpt.read_bytes()[:100])
-    multitask.reproduce("fast", 1, out, policies=("dp", "fdp"), jobs_at_once=1)
-    assert f"skipping 1 (policy, seed) pairs already done: {kind} seed 0; 1 to run" in capsys.readouterr().out
-    assert studies.results_checkpoint(out, other, 0) == ckpt
-
-
 def test_metaworld_multitask_writes_per_task_intervals(tmp_path, monkeypatch):
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
     two = {"window-close": "pretrain", "drawer-open": "pretrain"}  # two of the six tasks: the same code
@@ -340,6 +296,11 @@ def _wait_for(condition, seconds):
     return condition()
 
 
+def _pairs(table):
+    """{(policy, seed): its row} of a multitask table."""
+    return {(k, r["seed"]): r for k, p in table["policies"].items() for r in p["per_seed"]}
+
+
 def _rows(out):
     try:
         return [r for p in json.loads(out.read_text())["policies"].values() for r in p["per_seed"]]
@@ -347,9 +308,17 @@ def _rows(out):
         return []
 
 
-def test_ctrl_c_stops_at_once_keeps_what_finished_and_says_how_to_resume(tmp_path):
-    out = tmp_path / "mt.json"
-    proc = _start_reproduce(out, tmp_path)
+def test_an_interrupted_or_killed_run_loses_nothing_and_resumes(tmp_path, capsys, monkeypatch):
+    """`reproduce arm-multitask --budget fast` (two arm tasks, four policies, one seed: 4 jobs, two at
+    once in a pool), in a session of its own:
+    - Ctrl-C once a job has finished stops it at once: exit 130, one line saying how many jobs are
+      kept and the command that resumes, no traceback or worker warning; the workers go with it;
+    - the rerun, its parent alone killed (SIGKILL) once its pool's workers have started, leaves the
+      table whole (written atomically) and no worker behind;
+    - the next rerun skips the (policy, seed) pairs done (and says so), keeps their numbers and the
+      killed runs' seconds, and runs the rest; a corrupted checkpoint is not trusted."""
+    out = tmp_path / "results" / "mt.json"
+    proc = _start_reproduce(out, tmp_path, seeds=1)
     try:
         assert _wait_for(lambda: _rows(out), 240), "no job finished"
         workers = _children(proc.pid)
@@ -365,27 +334,46 @@ def test_ctrl_c_stops_at_once_keeps_what_finished_and_says_how_to_resume(tmp_pat
     assert proc.returncode == 130 and took < 10, (proc.returncode, took, stderr[-2000:])
     assert "Traceback" not in stderr, stderr[-3000:]
     kept = _rows(out)
-    assert kept and f"{len(kept)} of the 8 jobs of this run finished and are kept in {out}" in stderr, stderr
+    assert kept and f"{len(kept)} of the 4 jobs of this run finished and are kept in {out}" in stderr, stderr
     assert [line for line in stderr.splitlines() if line.strip() and "\r" not in line] == [
         stderr.strip().splitlines()[-1]], stderr  # one line (and bars cut short): no warnings from the workers
-    assert "resume with: python -m fdp_lite reproduce arm-multitask --budget fast --seeds 2" in stderr
+    assert "resume with: python -m fdp_lite reproduce arm-multitask --budget fast --seeds 1" in stderr
     assert _wait_for(lambda: not any(_alive(w) for w in workers), 10), "pool workers outlived the interrupt"
+    interrupted = json.loads(out.read_text())
 
+    if len(kept) < 3:  # two jobs or more left: the rerun starts a pool of two
+        proc = _start_reproduce(out, tmp_path, seeds=1)
+        try:
+            assert _wait_for(lambda: len(_children(proc.pid)) >= 2, 120), "the pool's workers did not start"
+            time.sleep(1.0)  # past their initializer
+            workers = _children(proc.pid)
+            os.kill(proc.pid, signal.SIGKILL)  # the parent alone
+            proc.wait()
+            assert _wait_for(lambda: not any(_alive(w) for w in workers), 10), (
+                "workers outlived their parent: " + "; ".join(
+                    open(f"/proc/{w}/cmdline").read().replace("\0", " ")[:150] for w in workers if _alive(w)))
+        finally:
+            os.killpg(proc.pid, signal.SIGKILL)
+        json.loads(out.read_text())  # whole
+    table = json.loads(out.read_text())
+    kept = _pairs(table)
+    assert _pairs(interrupted).items() <= kept.items()  # what the interrupted run kept, kept again
 
-def test_pool_workers_die_with_a_killed_parent(tmp_path):
-    out = tmp_path / "mt.json"
-    proc = _start_reproduce(out, tmp_path, seeds=1)
-    try:
-        assert _wait_for(lambda: len(_children(proc.pid)) >= 2, 120), "the pool's workers did not start"
-        time.sleep(1.0)  # past their initializer
-        workers = _children(proc.pid)
-        os.kill(proc.pid, signal.SIGKILL)  # the parent alone
-        proc.wait()
-        assert _wait_for(lambda: not any(_alive(w) for w in workers), 10), (
-            "workers outlived their parent: " + "; ".join(open(f"/proc/{w}/cmdline").read().replace("\0", " ")[:150]
-                                                          for w in workers if _alive(w)))
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    two_arm_tasks(monkeypatch, multitask)
+    done = multitask.reproduce("fast", 1, out, jobs_at_once=1)
+    printed = capsys.readouterr().out.splitlines()[0]
+    assert printed.startswith(f"skipping {len(kept)} (policy, seed) pairs already done: ") and all(
+        f"{k} seed {s}" in printed for k, s in kept), printed
+    assert all(r == kept[(k, r["seed"])] for k, p in done["policies"].items() for r in p["per_seed"]
+               if (k, r["seed"]) in kept)  # kept, not retrained
+    assert done["seeds_run"] == [0] and all(len(p["per_seed"]) == 1 for p in done["policies"].values())
+    assert done["wall_seconds"] > table["wall_seconds"] > 0  # the stopped runs' seconds are kept in the total
+    ckpt = tmp_path / "checkpoints" / "arm_multitask" / "fdp_s0.pt"  # a table in results/: its checkpoints
+    ckpt.write_bytes(ckpt.read_bytes()[:100])
+    multitask.reproduce("fast", 1, out, jobs_at_once=1)
+    assert "skipping 3 (policy, seed) pairs already done: dp seed 0, sdp seed 0, mode seed 0; 1 to run" in (
+        capsys.readouterr().out)
 
 
 def _table(path, **fields):

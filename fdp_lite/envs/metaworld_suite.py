@@ -23,7 +23,9 @@ the same kind of number for every task, not a code naming the task.
 Actions (4): the hand's position change (3) and the gripper command (1), in [-1, 1]. An episode
 ends at success (`info["success"]`) or after MAX_STEPS steps (MetaWorld's own max_path_length).
 """
+import pickle
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -44,22 +46,33 @@ VARIATIONS = 50  # the Task objects MetaWorld's MT1 makes per seed
 MAX_STEPS = 500  # MetaWorld v3's max_path_length for these tasks
 
 
-_BENCHMARKS = {}
-
-
-def _mt1(name, block):
-    """MetaWorld's MT1 benchmark of `name` made with seed `block` (cached per process: ~0.7 s each)."""
-    import metaworld
-
-    key = (name, block)
-    if key not in _BENCHMARKS:
-        _BENCHMARKS[key] = metaworld.MT1(f"{name}-v3", seed=block)
-    return _BENCHMARKS[key]
+_VARIATIONS = {}
 
 
 def variations(name, block):
-    """MetaWorld's 50 Task objects of `name` made with seed `block`."""
-    return _mt1(name, block).train_tasks
+    """MetaWorld's 50 Task objects of `name` made with seed `block` (its MT1 benchmark's train tasks).
+    Making them resets the task's environment 50 times (~1 s), so they are kept per process and on
+    disk, under build/cache/metaworld-<version>/ (made again when the file is missing)."""
+    key = (name, block)
+    if key not in _VARIATIONS:
+        _VARIATIONS[key] = _made_or_read(name, block)
+    return _VARIATIONS[key]
+
+
+def _made_or_read(name, block):
+    from importlib.metadata import version
+
+    from ..paths import build_dir, replace_atomically
+
+    path = build_dir("cache", f"metaworld-{version('metaworld')}") / f"{name}_{block}.pkl"
+    try:
+        return pickle.loads(path.read_bytes())
+    except (OSError, EOFError, pickle.UnpicklingError):
+        import metaworld
+
+        tasks = metaworld.MT1(f"{name}-v3", seed=block).train_tasks
+        replace_atomically(path, lambda tmp: Path(tmp).write_bytes(pickle.dumps(tasks)))
+        return tasks
 
 
 class MetaWorldEnv:

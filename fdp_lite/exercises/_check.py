@@ -11,8 +11,12 @@ wrapped check prints one of
 records the result (for `python -m fdp_lite grade`), and returns the function the notebook goes
 on with: the learner's when it passed, else the course's reference answer (`solution`), so a
 notebook runs top to bottom with no exercise done. `strict=True` raises instead (the tests).
+With FDP_CHECK_REFERENCES=1 (`grade --check-references`, for the course's authors) each check also
+runs on the reference answer, with the notebook's own arguments, and records that result too; its
+random draws leave the notebook's random streams as they were.
 """
 import ast
+import contextlib
 import functools
 import inspect
 import json
@@ -24,6 +28,8 @@ REGISTRY = {}
 # FDP_GRADE_FILE: where `grade` collects the results of a notebook's checks (one JSON line each)
 GRADE_FILE = "FDP_GRADE_FILE"
 STATUSES = ("passed", "wrong", "not attempted")
+# FDP_CHECK_REFERENCES=1: every check also grades the reference answer (recorded with "of": "reference")
+CHECK_REFERENCES = "FDP_CHECK_REFERENCES"
 
 
 class ExerciseError(AssertionError):
@@ -67,12 +73,50 @@ def _not_implemented(exc):
     return False
 
 
-def record(name, status, message, notebook=None):
-    """Append one result to FDP_GRADE_FILE, when `grade` has set it."""
+def record(name, status, message, notebook=None, of="answer"):
+    """Append one result (`of` the learner's answer, or the reference) to FDP_GRADE_FILE, when `grade`
+    has set it."""
     path = os.environ.get(GRADE_FILE)
     if path:
         with open(path, "a") as f:
-            f.write(json.dumps({"exercise": name, "notebook": notebook, "status": status, "message": message}) + "\n")
+            f.write(json.dumps({"exercise": name, "notebook": notebook, "status": status, "message": message,
+                                "of": of}) + "\n")
+
+
+def judge(check, answer, args, kwargs, name):
+    """(status, message) of a strict check on `answer`: passed, wrong (with the check's hint) or not
+    attempted (a stub, or NotImplementedError raised inside)."""
+    if is_stub(answer):
+        return "not attempted", "still the stub (raise NotImplementedError)"
+    try:
+        return "passed", check(answer, *args, **kwargs) or ""
+    except ExerciseError as e:
+        if _not_implemented(e):
+            return "not attempted", "it raised NotImplementedError"
+        return "wrong", str(e).removeprefix(f"exercise '{name}': ")
+    except Exception as e:  # an answer so far off that the check itself could not use it
+        if _not_implemented(e):
+            return "not attempted", "it raised NotImplementedError"
+        return "wrong", f"the check could not use your answer: {type(e).__name__}: {e}"
+
+
+@contextlib.contextmanager
+def _random_streams_kept():
+    """Python's, NumPy's and (when loaded) torch's global random states restored on the way out."""
+    import random
+    import sys
+
+    import numpy as np
+
+    torch = sys.modules.get("torch")
+    states = random.getstate(), np.random.get_state(), torch.random.get_rng_state() if torch else None
+    try:
+        yield
+    finally:
+        random.setstate(states[0])
+        np.random.set_state(states[1])
+        if torch:
+            torch.random.set_rng_state(states[2])
 
 
 def exercise(notebook, solution, what):
@@ -86,22 +130,10 @@ def exercise(notebook, solution, what):
             if strict:
                 check(answer, *args, **kwargs)
                 return answer
-            if is_stub(answer):
-                status, message = "not attempted", "still the stub (raise NotImplementedError)"
-            else:
-                try:
-                    detail = check(answer, *args, **kwargs)
-                    status, message = "passed", detail or ""
-                except ExerciseError as e:
-                    if _not_implemented(e):
-                        status, message = "not attempted", "it raised NotImplementedError"
-                    else:
-                        status, message = "wrong", str(e).removeprefix(f"exercise '{name}': ")
-                except Exception as e:  # an answer so far off that the check itself could not use it
-                    if _not_implemented(e):
-                        status, message = "not attempted", "it raised NotImplementedError"
-                    else:
-                        status, message = "wrong", f"the check could not use your answer: {type(e).__name__}: {e}"
+            status, message = judge(check, answer, args, kwargs, name)
+            if os.environ.get(CHECK_REFERENCES) == "1":
+                with _random_streams_kept():
+                    record(name, *judge(check, run.solution, args, kwargs, name), notebook, of="reference")
             record(name, status, message, notebook)
             if status == "passed":
                 print(f"[ok] exercise '{name}' passed" + (f": {message}" if message else ""))
@@ -109,7 +141,7 @@ def exercise(notebook, solution, what):
             print(f"[{status if status == 'wrong' else 'not attempted yet'}] exercise '{name}': {message}\n"
                   f"     the notebook goes on with fdp_lite's reference answer "
                   f"(fdp_lite.exercises.solutions.{solution.__module__.rsplit('.', 1)[-1]}.{name})")
-            return solution
+            return run.solution
 
         run.name, run.notebook, run.solution, run.what, run.strict_check = name, notebook, solution, what, check
         if name in REGISTRY:
