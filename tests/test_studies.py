@@ -169,6 +169,26 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
         adaptation.reproduce("course", 3, tmp_path / "results" / "x.json", "metaworld", pretrained, progress=False)
 
 
+def test_arm_adaptation_adds_100_demos_for_the_repeated_rows_and_keeps_its_table(tmp_path, monkeypatch):
+    """The course table's plan at 100 demonstrations per new task: the REPEATED rows only, twice per
+    checkpoint; a table made before with fewer numbers of demonstrations is resumed, one made with
+    more is refused."""
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
+    out = tmp_path / "results" / "arm_adaptation.json"
+    out.parent.mkdir()
+    out.write_text(json.dumps({"experiment_id": "arm-adaptation", "budget": "course", "demos_per_task": [10, 50],
+                               "rows": {}}))
+    adaptation.reproduce("course", 1, out, progress=False)
+    at_100 = [(k[0], k[1]) for k, j in planned.items() if j.strategy and j.settings.demos == 100]
+    assert sorted(set(at_100)) == sorted(adaptation.REPEATED) and len(at_100) == 2 * len(adaptation.REPEATED)
+    assert {j.settings.demos for j in planned.values() if j.strategy} == {10, 50, 100}
+    out.write_text(json.dumps({"experiment_id": "arm-adaptation", "budget": "course",
+                               "demos_per_task": [10, 50, 100, 200], "rows": {}}))
+    with pytest.raises(ResultsError, match=r"demos_per_task: \[10, 50, 100, 200\] there, \[10, 50, 100\] here"):
+        adaptation.reproduce("course", 1, out, progress=False)
+
+
 def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adapt_tuning, "STUDY", {**adapt_tuning.STUDY, "strategies": (("fdp", "router"),)})
     monkeypatch.setattr(adapt_tuning, "OWN", {**adapt_tuning.OWN, "strategies": (("fdp", "new_module_gated"),)})

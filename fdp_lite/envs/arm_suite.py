@@ -66,10 +66,12 @@ ADAPT_OWN = {"course": {"fdp/new_module_anchored": dict(steps=1000, lr=1e-3),
 RETENTION = {"new_module_anchored": 1.0, "new_module_gated": 0.1}
 
 # The adaptation study (`reproduce arm-adaptation`): demonstrations per new task, evaluation
-# episodes per new task and per old task (the old tasks' forgetting, beyond the paper)
+# episodes per new task and per old task (the old tasks' forgetting, beyond the paper); at 100
+# demonstrations per new task only the rows the conclusions rest on (`repeated_only`: the study's
+# REPEATED rows)
 ADAPTATION = {"fast": dict(demos=(3,), episodes=2, old_episodes=2),
-              "course": dict(demos=(10, 50), episodes=40, old_episodes=40),
-              "full": dict(demos=(10, 50), episodes=100, old_episodes=100)}
+              "course": dict(demos=(10, 50, 100), repeated_only=(100,), episodes=40, old_episodes=40),
+              "full": dict(demos=(10, 50, 100), repeated_only=(100,), episodes=100, old_episodes=100)}
 
 
 def load(module):

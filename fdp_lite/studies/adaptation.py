@@ -9,7 +9,8 @@ score on both. Resumable: an entry already in the table with the same settings i
 Statistics (declared before the first result of the rows they cover): the rows the conclusions rest
 on (REPEATED) are adapted twice from each pretrained checkpoint (adaptation seeds `seed` and
 `seed + 100`, jobs.RUN_SEED: other batches, noise and, for distillation, other sampled old actions); every other
-row once. Both runs of a checkpoint are scored on the same episodes. Each row gives the mean across
+row once; at the numbers of demonstrations in the suite's `repeated_only` (the arm's 100) only the
+REPEATED rows run. Both runs of a checkpoint are scored on the same episodes. Each row gives the mean across
 its runs with a 95% t-interval across runs (fdp_lite.stats.run_interval) for the new tasks, the old
 tasks and retention (old-task success after / before, per pretrained checkpoint), per new task too
 (the conflicting `cube-blue`, the compatible `place-high`); PAIRS gives paired differences between
@@ -60,6 +61,7 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
         settings=suite.adapt_budget[budget], own_settings=(suite.adapt_own or {}).get(budget, {}),
         retention=dict(suite.retention or {}), pretrained_results=repo_relative(pretrained), new_tasks=list(new_tasks),
         old_tasks=list(old_tasks), demos_per_task=list(study["demos"]),
+        repeated_rows_only_at=list(study.get("repeated_only", ())),
         eval_seeds=f"env seeds {EVAL_SEED} + 1000 * seed .. + {study['episodes'] - 1} per new task, "
                    f".. + {study['old_episodes'] - 1} per old task", seeds_requested=seeds, rows={}, pretrained={})
     old_rows, old_pre = table.old.get("rows", {}), table.old.get("pretrained", {})
@@ -85,6 +87,8 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
         for seed in range(seeds):
             for strategy, kinds in KINDS.items():
                 for kind in kinds:
+                    if demos in study.get("repeated_only", ()) and (kind, strategy) not in REPEATED:
+                        continue
                     name = f"{kind}/{strategy}/{demos}"
                     ckpt = pretrained_checkpoint(pretrained, kind, seed)
                     r = data["rows"].setdefault(name, {"kind": kind, "strategy": strategy, "demos": demos,
