@@ -69,7 +69,9 @@ def upcycle(policy, source=0, gated=False, width=None, seed=0):
     router kept as it is, the gate starting at g = 1/2 everywhere), not a router with one more output.
     `width` (FDP, MLP components): the added component's width; another width than the policy's
     cannot be a copy, so it is drawn anew (PyTorch's initialisation under `seed`), routed as a copy
-    of `source` would be: the function is no longer preserved.
+    of `source` would be: the function is no longer preserved. `source="all"` (gated only): the added
+    module is a copy of every component, its share g split among them by a copy of the pretrained
+    router (GatedRouter.new): the function is unchanged whatever g is.
 
     FDP: one more component, a copy of component `source` (an index); the original components
     stay in `policy.components` (config.added_components counts the added ones).
@@ -81,28 +83,31 @@ def upcycle(policy, source=0, gated=False, width=None, seed=0):
         raise ValueError(f"policy: got a {getattr(policy, 'kind', type(policy).__name__)!r} policy, expected an "
                          f"FDP, SDP or MoDE policy (one with components or experts to add to)")
     k = policy.num_components
-    if isinstance(source, bool) or not isinstance(source, int) or not 0 <= source < k:
-        raise ValueError(f"source: got {source!r}, expected a component index in [0, {k})")
+    copy_all = gated and source == "all"
+    if not copy_all and (isinstance(source, bool) or not isinstance(source, int) or not 0 <= source < k):
+        raise ValueError(f"source: got {source!r}, expected a component index in [0, {k})"
+                         + (", or 'all'" if gated else " ('all' needs gated=True)"))
     if policy.router.mode not in ("softmax", "raw"):
         raise ValueError(f"policy: got router_mode {policy.router.mode!r}, expected 'softmax' or 'raw' "
                          f"(upcycling splits a component's weight in two)")
     c = policy.config
     fresh = width is not None and width != c.width
     if fresh and (c.added_components or c.net != "mlp" or isinstance(width, bool) or not isinstance(width, int)
-                  or width < 1):
+                  or width < 1 or copy_all):
         raise ValueError(f"width: got {width!r} for a {c.net!r} FDP with {c.added_components} added components, "
                          f"expected None or {c.width}, or another integer width for the first component added to "
                          f"an MLP FDP")
     if gated:
         if c.added_components or c.gated:
             raise ValueError(f"gated: got a policy with {c.added_components} added components, expected one with "
-                             f"none (a gate hands its share to one added component)")
+                             f"none (a gate hands its share to the added ones)")
         if policy.router.mode != "softmax":
             raise ValueError(f"policy: got router_mode {policy.router.mode!r}, expected 'softmax' (a gate shares "
                              f"out the weights of a softmax router)")
+    n_added = k if copy_all else 1
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        new = make_policy("fdp", c.replace(num_components=k + 1, added_components=c.added_components + 1,
+        new = make_policy("fdp", c.replace(num_components=k + n_added, added_components=c.added_components + n_added,
                                            gated=gated, added_width=width if fresh else c.added_width))
     added = new.added.state_dict() if fresh else None  # the fresh component, as drawn
     if gated:  # the pretrained router as the gate's `old` one; the gate network as made
@@ -112,6 +117,9 @@ def upcycle(policy, source=0, gated=False, width=None, seed=0):
         with torch.no_grad():
             state["router.gate.2.weight"] = torch.zeros_like(state["router.gate.2.weight"])
             state["router.gate.2.bias"] = torch.zeros_like(state["router.gate.2.bias"])
+        if copy_all:  # every component copied, and the pretrained router to share g out among the copies
+            state.update({f"router.new.{name}": v for name, v in policy.router.state_dict().items()})
+            added = policy.components.state_dict()
         state.update({f"added.{name}": v for name, v in (added or stack_members([take_member(
             policy.components, source)]).state_dict()).items()})
         new.load_state_dict(state)
@@ -154,7 +162,9 @@ def trainable_parameters(policy, strategy):
         if not policy.config.gated:
             raise ValueError("strategy: got 'new_module_gated' for an FDP without a gate, expected a policy after "
                              "fdp_lite.adapt.upcycle(policy, source, gated=True)")
-        return list(policy.added.parameters()) + list(policy.router.gate.parameters())
+        new = policy.router.new
+        return list(policy.added.parameters()) + list(policy.router.gate.parameters()) + (
+            list(new.parameters()) if new is not None else [])
     if strategy.startswith("new_module"):
         if kind == "fdp" and policy.added is not None:
             return list(policy.added.parameters()) + list(policy.router.parameters())

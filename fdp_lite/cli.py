@@ -146,7 +146,8 @@ def build_parser():
                    help="new_module_anchored, new_module_gated, full_distill, full_replay: the retention term's "
                         "weight λ (default fdp_lite.pipeline.RETENTION)")
     p.add_argument("--copy", choices=COPIES, default="most_used",
-                   help="an FDP new module: the component it copies (by router weight on the new tasks)")
+                   help="an FDP new module: the component it copies (by router weight on the new tasks; all: every "
+                        "one, new_module_gated only)")
     p.add_argument("--new-width", type=at_least(1), default=None,
                    help="an FDP new module: its width (default the components'; another width is drawn anew)")
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)

@@ -58,7 +58,8 @@ TRAIN_EXTRA = ("suite", "tasks", "budget", "seed", "train_seconds", "steps", "ba
                "train_mode")
 OLD_DEMOS = 25     # old-task demonstrations per task a retention strategy reads (fdp_lite.adapt.READS)
 RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored, Gated, Rehearsed)
-COPIES = ("most_used", "least_used")  # which component an FDP new module copies (adapt_policy's `copy`)
+# which component an FDP new module copies (adapt_policy's `copy`); "all": every one (new_module_gated only)
+COPIES = ("most_used", "least_used", "all")
 ADAPT_EXTRA = ("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed", "train_seconds",
                "steps", "batch", "lr", "recipe", "demos_per_task", "trainable_params", "copied_component",
                "train_mode", "old_data", "copy", "new_width")
@@ -198,8 +199,9 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
     demonstrations per new task, or the strategy's own steps and lr there (`Suite.adapt_settings`),
     trained in `mode` (fdp_lite.train.TRAIN_MODES). An FDP new module copies the component the
     router uses most on the new tasks' observations (`copy` "most_used"; "least_used": the least;
-    "new_module_paper": a random one), of width `new_width` (None: the components'; another width
-    is drawn anew, fdp_lite.adapt.upcycle). The normalizer stays the pretrained one
+    "all", new_module_gated only: every one, fdp_lite.adapt.upcycle; "new_module_paper": a random
+    one), of width `new_width` (None: the components'; another width is drawn anew,
+    fdp_lite.adapt.upcycle). The normalizer stays the pretrained one
     (the frozen parts were trained in its units). The strategies that keep the old skills
     (fdp_lite.adapt.RETAINED) read `old_demos` demonstrations per pretraining task (READS: their
     observations, and for "full_replay" their actions too) and weigh their retention term by
@@ -227,6 +229,9 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
                          f"(its retention works through FDP's router)")
     if copy not in COPIES:
         raise ValueError(f"copy: got {copy!r}, expected one of {', '.join(COPIES)}")
+    if copy == "all" and strategy != "new_module_gated":
+        raise ValueError(f"copy: got 'all' for {strategy!r}, expected 'most_used' or 'least_used' (a copy of every "
+                         f"component is gated: new_module_gated)")
     if new_width is not None and (not new_module or policy.kind != "fdp"):
         raise ValueError(f"new_width: got {new_width!r} for {strategy!r} on a {policy.kind!r} checkpoint, expected "
                          f"None (a new module's width is an FDP new-module setting)")
@@ -250,7 +255,8 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
         policy = fresh_router(upcycle(policy, source, **grow), seed)
     elif new_module:
         new_obs = data.gather(torch.arange(len(data)))["obs"]
-        source = least_used(policy, new_obs) if copy == "least_used" else most_used(policy, new_obs)
+        source = "all" if copy == "all" else least_used(policy, new_obs) if copy == "least_used" else most_used(
+            policy, new_obs)
         policy = upcycle(policy, source, gated=strategy == "new_module_gated", **grow)
     if strategy in RETAINED:  # the old tasks' windows: their observations, and their actions for replay only
         old = concat([load_demos(p) for p in demo_paths(pretrained_on, old_demos, None, progress, settle)])

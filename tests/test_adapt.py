@@ -245,6 +245,28 @@ def test_a_gated_fdp_is_the_pretrained_policy_where_the_gate_is_shut(tmp_path):
         upcycle(upcycle(fdp, 0), 0, gated=True)
 
 
+def test_a_gated_copy_of_every_component_is_the_pretrained_policy_whatever_the_gate(tmp_path):
+    """upcycle(source="all", gated=True): the added module is a copy of each of the K components, g split
+    among them by a copy of the pretrained router, so the composed noise is the pretrained policy's
+    for any gate; it trains the copies, their router and the gate, and goes through a checkpoint."""
+    fdp = trained_fdp()
+    gated = upcycle(fdp, "all", gated=True)
+    assert gated.num_components == 6 and gated.config.added_components == 3
+    with torch.no_grad():
+        gated.router.gate[2].weight.normal_(0, 3.0)  # g anywhere in (0, 1), other at each observation
+    o, x, t = obs(8, seed=3), torch.randn(8, 16, 3), torch.randint(0, 100, (8,))
+    g = gated.router.gate_probability(gated.features(o))
+    assert g.min() < 0.3 and g.max() > 0.7
+    assert torch.allclose(gated.eps_fn(gated.features(o))(x, t), fdp.eps_fn(fdp.features(o))(x, t), atol=1e-5)
+    n = lambda ps: sum(p.numel() for p in ps)  # noqa: E731
+    params = trainable_parameters(gated, "new_module_gated")
+    assert n(params) == n(fdp.components.parameters()) + n(gated.router.gate.parameters()) + n(fdp.router.parameters())
+    save_checkpoint(tmp_path / "all.pt", gated, extra={})
+    assert torch.equal(load_checkpoint(tmp_path / "all.pt").weights(o), gated.weights(o))
+    with pytest.raises(ValueError, match=r"source: got 'all', expected a component index in \[0, 3\) \('all' needs"):
+        upcycle(fdp, "all")
+
+
 def test_the_gate_learns_to_open_on_new_tasks_and_stay_shut_on_old_ones():
     old_obs, new_shift = obs(64, seed=5), torch.tensor([4.0, -4.0, 4.0, 0.0, 0.0])
     gated = upcycle(trained_fdp(), 0, gated=True)

@@ -150,12 +150,20 @@ def test_gated_and_paper_adaptation_through_the_pipeline(trained, tmp_path):
     for name, value in old.router.state_dict().items():  # the pretrained router and components stay as they were
         assert torch.equal(gated.router.old.state_dict()[name], value), name
     assert all(torch.equal(gated.components.state_dict()[n], v) for n, v in old.components.state_dict().items())
+    log = adapt_policy(trained["fdp"], "new_module_gated", ["cube-blue"], budget="fast", out=tmp_path / "all.pt",
+                       progress=False, demos=3, old_demos=2, copy="all")
+    every = load_checkpoint(tmp_path / "all.pt", kind="fdp")
+    assert log["copied_component"] == "all" and every.num_components == 2 * old.num_components
+    assert log["trainable_params"] > sum(p.numel() for p in old.components.parameters())
     log = adapt_policy(trained["fdp"], "new_module_paper", ["cube-blue"], budget="fast", out=tmp_path / "p.pt",
                        progress=False, demos=3, seed=5)
     assert log["copied_component"] == adapt.random_source(old, 5) and log["old_data"] is None
     assert log["copy"] == "random"
     with pytest.raises(ValueError, match=r"copy: got 'best', expected one of most_used, least_used"):
         adapt_policy(trained["fdp"], "new_module", ["cube-blue"], budget="fast", out=tmp_path / "x.pt", copy="best")
+    with pytest.raises(ValueError, match=r"copy: got 'all' for 'new_module_anchored', expected 'most_used' or"):
+        adapt_policy(trained["fdp"], "new_module_anchored", ["cube-blue"], budget="fast", out=tmp_path / "x.pt",
+                     copy="all")
     with pytest.raises(ValueError, match=r"new_width: got 64 for 'full' on a 'fdp' checkpoint, expected None"):
         adapt_policy(trained["fdp"], "full", ["cube-blue"], budget="fast", out=tmp_path / "x.pt", new_width=64)
 

@@ -127,6 +127,8 @@ def test_new_module_tuning_plans_its_declared_rows_on_validation_seeds(tmp_path,
     assert got["anchored, base"] == ("new_module_anchored", "most_used", None, 10)
     assert got["anchored, least used copied"][1] == "least_used" and got["anchored, 100 demos"][3] == 100
     assert got["anchored, new width 512 (drawn anew)"][2] == 512 and got["full, 25 demos"][:2] == ("full", "most_used")
+    assert got["gated, every component copied, 100 demos"] == ("new_module_gated", "all", None, 100)
+    assert planned["gated, base"].settings.lr == 3e-3  # the gated module's own setting (Suite.adapt_own)
 
 
 def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):

@@ -38,7 +38,7 @@ class PolicyConfig:
     added_components: int = 0  # of the K, how many were added by upcycling (fdp_lite.adapt): a network of their own
     added_width: int = None  # the added components' MLP width (None: width); another width is not a copy
     router_mode: str = "softmax"
-    gated: bool = False  # the last (added) component is gated: fdp_lite.policies.fdp.GatedRouter
+    gated: bool = False  # the added component(s) behind a gate: fdp_lite.policies.fdp.GatedRouter
     router_hidden: int = 256
     learn_temperature: bool = True
     # MoE baselines (SDP-style, MoDE-style)
@@ -77,11 +77,13 @@ class PolicyConfig:
             raise ValueError(f"added_width: got {self.added_width!r} with added_components={self.added_components}, "
                              f"net={self.net!r}, expected None, or an integer >= 1 with added components of an MLP "
                              f"FDP")
-        if not isinstance(self.gated, bool) or self.gated and (self.added_components != 1 or
-                                                                self.router_mode != "softmax"):
-            raise ValueError(f"gated: got {self.gated!r} with added_components={self.added_components}, router_mode="
-                             f"{self.router_mode!r}, expected False, or True with one added component and a "
-                             f"softmax router (fdp_lite.adapt.upcycle(gated=True))")
+        if not isinstance(self.gated, bool) or self.gated and (
+                self.added_components not in (1, self.num_components - self.added_components)
+                or self.router_mode != "softmax"):
+            raise ValueError(f"gated: got {self.gated!r} with added_components={self.added_components} of "
+                             f"num_components={self.num_components}, router_mode={self.router_mode!r}, expected False, "
+                             f"or True with one added component, or a copy of each original one, and a softmax "
+                             f"router (fdp_lite.adapt.upcycle(gated=True))")
         if self.router_mode not in ROUTER_MODES:
             raise ValueError(f"router_mode: got {self.router_mode!r}, expected one of {ROUTER_MODES}")
         if self.net not in NETS:

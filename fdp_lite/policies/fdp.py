@@ -54,17 +54,20 @@ class Router(nn.Module):
 
 class GatedRouter(nn.Module):
     """The router of an FDP adapted with a gate (fdp_lite.adapt.upcycle(gated=True)): weights
-    ((1 − g(o)) · w_old(o), g(o)) for the K − 1 old components and the added one, where `old` is the
-    pretrained router (kept frozen) and g(o) = sigmoid(gate(o)) a small MLP of its own. Wherever
-    g(o) = 0 the policy is exactly the pretrained one. Weights sum to 1 (the old router is softmax)."""
+    ((1 − g(o)) · w_old(o), g(o) · w_new(o)) for the old components and the added ones, where `old` is
+    the pretrained router (kept frozen), g(o) = sigmoid(gate(o)) a small MLP of its own, and w_new = 1
+    for one added component, or, when every old component was copied (`added` of them), the weights of
+    `new`, a router of their own. Wherever g(o) = 0 the policy is exactly the pretrained one. Weights
+    sum to 1 (the routers are softmax)."""
 
     mode = "softmax"
 
-    def __init__(self, in_dim, num_components, hidden=256, learn_temperature=True):
+    def __init__(self, in_dim, num_components, hidden=256, learn_temperature=True, added=1):
         super().__init__()
         self.num_components = num_components
-        self.old = Router(in_dim, num_components - 1, hidden, "softmax", learn_temperature)
+        self.old = Router(in_dim, num_components - added, hidden, "softmax", learn_temperature)
         self.gate = nn.Sequential(nn.Linear(in_dim, hidden), nn.Mish(), nn.Linear(hidden, 1))
+        self.new = Router(in_dim, added, hidden, "softmax", learn_temperature) if added > 1 else None
 
     def gate_probability(self, features):
         """g(o): (B,), the added component's share."""
@@ -72,7 +75,7 @@ class GatedRouter(nn.Module):
 
     def forward(self, features, mask=None):
         g = self.gate_probability(features)[:, None]
-        w = torch.cat([(1 - g) * self.old(features), g], -1)
+        w = torch.cat([(1 - g) * self.old(features), g if self.new is None else g * self.new(features)], -1)
         if mask is None:
             return w
         mask = torch.as_tensor(mask, dtype=torch.bool, device=w.device)
@@ -94,7 +97,8 @@ class FactorizedDiffusionPolicy(Policy):
         self.added = self.make_denoiser(members=c.added_components, width=c.added_width) if c.added_components \
             else None
         if c.gated:
-            self.router = GatedRouter(self.cond_dim, c.num_components, c.router_hidden, c.learn_temperature)
+            self.router = GatedRouter(self.cond_dim, c.num_components, c.router_hidden, c.learn_temperature,
+                                      c.added_components)
         else:
             self.router = Router(self.cond_dim, c.num_components, c.router_hidden, c.router_mode, c.learn_temperature)
 

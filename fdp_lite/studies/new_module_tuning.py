@@ -1,5 +1,5 @@
-"""`reproduce arm-new-module-tuning`: how FDP's anchored new module learns the new tasks, on
-validation seeds: which component it copies, its width, and the demonstrations per new task.
+"""`reproduce arm-new-module-tuning`: how FDP's anchored and gated new modules learn the new tasks,
+on validation seeds: which component they copy, their width, and the demonstrations per new task.
 
 Declared before its first result: seed 0's pretrained FDP of the arm multitask table adapted with
 "new_module_anchored" at its own setting and λ (`Suite.adapt_own`, `Suite.retention`), reading the
@@ -8,7 +8,11 @@ observations of OLD_DEMOS demonstrations per old task; ROWS changes one thing ea
 module of another width than the components' cannot be a copy: it is drawn anew
 (fdp_lite.adapt.upcycle), so those rows change the initialisation too. Beside them, FDP `full` (no
 old data) at the same numbers of demonstrations, the bar the anchored module should reach. Scored on
-validation seeds (VAL_SEED ..), 20 episodes per new task and 10 per old task; the new tasks are
+validation seeds (VAL_SEED ..), 20 episodes per new task and 10 per old task. The gated rows were
+added after the others had run, declared before their own first result: the gated module at its
+own setting and λ, with the most used component copied or with every component copied (a second
+FDP behind the gate, its share split by a copy of the router: fdp_lite.adapt.upcycle(source="all")),
+at 10 and 100 demonstrations per new task. The new tasks are
 reported one by one (`cube-blue` shares `cube-red`'s scene and conflicts with it, `place-high` does
 not). Resumable like the other studies.
 """
@@ -29,6 +33,10 @@ ROWS = {
     "full, 10 demos": {"strategy": "full"},
     "full, 25 demos": {"strategy": "full", "demos": 25},
     "full, 100 demos": {"strategy": "full", "demos": 100},
+    "gated, base": {"strategy": "new_module_gated"},
+    "gated, every component copied": {"strategy": "new_module_gated", "copy": "all"},
+    "gated, 100 demos": {"strategy": "new_module_gated", "demos": 100},
+    "gated, every component copied, 100 demos": {"strategy": "new_module_gated", "copy": "all", "demos": 100},
 }
 STUDY = {"episodes": 20, "old_episodes": 10, "old_demos": OLD_DEMOS}
 FAST = dict(episodes=2, old_episodes=1, old_demos=2, demos={10: 3, 25: 4, 100: 5}, widths={256: 24, 512: 40})
@@ -41,7 +49,8 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
     fast = budget == "fast"
     study = {**STUDY, **({k: v for k, v in FAST.items() if k in STUDY} if fast else {})}
     data = table.header(
-        experiment=f"{experiment}: the anchored new module's copy, width and demonstrations, on validation seeds",
+        experiment=f"{experiment}: the anchored and gated new modules' copy, width and demonstrations, on validation "
+                   "seeds",
         command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --out {table.path}",
         pretrained_results=repo_relative(pretrained), old_data={"demos_per_task": study["old_demos"],
                                                                 "reads": "observations"},
