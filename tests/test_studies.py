@@ -146,8 +146,10 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     adaptation.reproduce("course", 2, tmp_path / "results" / "metaworld_adaptation.json", "metaworld", pretrained,
                          progress=False)
     adapted = [j for j in planned.values() if j.strategy]
-    per_seed = sum(len(kinds) for kinds in adaptation.KINDS.values()) + len(adaptation.REPEATED)  # 22 rows, 9 twice
-    assert per_seed == 31 and len(adapted) == 2 * per_seed and len(planned) == 2 * (per_seed + 4)
+    per_seed = sum(len(kinds) for kinds in adaptation.KINDS.values()) + len(adaptation.REPEATED)  # 23 rows, 10 twice
+    assert per_seed == 33 and len(adapted) == 2 * per_seed and len(planned) == 2 * (per_seed + 4)
+    every = [j for k, j in planned.items() if k[1] == "new_module_gated_all"]
+    assert len(every) == 4 and {(j.strategy, j.copy) for j in every} == {("new_module_gated", "all")}
     again = [j for j in adapted if j.run_index == 1]  # the repeated rows' second run: its own seed and checkpoint
     assert {(j.pretrained, j.strategy) for j in again} >= {(ckpt, "new_module_anchored"), (ckpt, "full")}
     assert len(again) == 2 * len(adaptation.REPEATED) and all(str(j.out).endswith("_r1.pt") for j in again)

@@ -2,7 +2,8 @@
 Table VI on MetaWorld): each pretrained multitask checkpoint of the suite's `reproduce
 <suite>-multitask` table (DP, SDP, MoDE, FDP; one per seed) adapted to the held-out tasks with each
 strategy it can take (KINDS, fdp_lite.adapt.STRATEGIES), on each number of demonstrations per new
-task of the suite's adaptation table (`Suite.adaptation`); each adapted policy is scored on the new
+task of the suite's adaptation table (`Suite.adaptation`), and the VARIANTS rows (a strategy with
+another option); each adapted policy is scored on the new
 tasks and -- forgetting, beyond the paper -- on the old ones, beside the pretrained policy's own
 score on both. Resumable: an entry already in the table with the same settings is kept, not re-run.
 
@@ -30,18 +31,26 @@ from .jobs import AdaptJob
 from .table import ResultsTable, pooled, results_checkpoint
 
 ALL, ROUTED = ("dp", "sdp", "mode", "fdp"), ("sdp", "mode", "fdp")
+# the rows: a strategy (fdp_lite.adapt.STRATEGIES), or a VARIANTS name, -> the kinds that take it
 KINDS = {"full": ALL, "router": ROUTED, "router_encoder": ROUTED, "new_module": ROUTED,
          "new_module_paper": ("fdp",), "new_module_anchored": ("fdp",), "new_module_gated": ("fdp",),
-         "full_distill": ALL, "full_replay": ("dp", "fdp")}
-REPEATED = {("fdp", "new_module"), ("fdp", "new_module_anchored"), ("fdp", "new_module_gated"), ("fdp", "full"),
-            ("fdp", "full_distill"), ("fdp", "full_replay"), ("dp", "full"), ("dp", "full_distill"),
-            ("dp", "full_replay")}
+         "new_module_gated_all": ("fdp",), "full_distill": ALL, "full_replay": ("dp", "fdp")}
+# a row of a strategy with another option: name -> (strategy, adapt_policy's options). The gated module
+# with every component copied was added after the other rows had run, declared before its own first
+# result, for its validation rows of `reproduce arm-new-module-tuning` (10 demos: new 0.60, old 1.00,
+# FDP full 0.50; 100 demos: 1.00 and 1.00, FDP full 0.875)
+VARIANTS = {"new_module_gated_all": ("new_module_gated", {"copy": "all"})}
+REPEATED = {("fdp", "new_module"), ("fdp", "new_module_anchored"), ("fdp", "new_module_gated"),
+            ("fdp", "new_module_gated_all"), ("fdp", "full"), ("fdp", "full_distill"), ("fdp", "full_replay"),
+            ("dp", "full"), ("dp", "full_distill"), ("dp", "full_replay")}
 # (a, b): a − b, run by run, at each number of demonstrations
 PAIRS = (("fdp/new_module_anchored", "fdp/new_module"), ("fdp/new_module_gated", "fdp/new_module"),
          ("fdp/new_module_anchored", "fdp/full"), ("fdp/new_module_gated", "fdp/full"),
          ("fdp/new_module_anchored", "dp/full_distill"), ("fdp/new_module_gated", "dp/full_distill"),
          ("fdp/new_module_gated", "fdp/new_module_anchored"), ("fdp/full_distill", "dp/full_distill"),
-         ("fdp/full_replay", "dp/full_replay"), ("fdp/full", "dp/full"), ("fdp/new_module", "fdp/new_module_paper"))
+         ("fdp/full_replay", "dp/full_replay"), ("fdp/full", "dp/full"), ("fdp/new_module", "fdp/new_module_paper"),
+         ("fdp/new_module_gated_all", "fdp/full"), ("fdp/new_module_gated_all", "dp/full_distill"),
+         ("fdp/new_module_gated_all", "fdp/full_distill"), ("fdp/new_module_gated_all", "fdp/new_module_gated"))
 
 
 def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, jobs_at_once=2, progress=True,
@@ -67,11 +76,11 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
     old_rows, old_pre = table.old.get("rows", {}), table.old.get("pretrained", {})
     jobs = {}
 
-    def job(ckpt, kind, strategy, demos, seed, out=None, run=0):
+    def job(ckpt, kind, strategy, demos, seed, out=None, run=0, options=None):
         return AdaptJob(ckpt, strategy, new_tasks, old_tasks, seed, budget,
                         suite.adapt_settings(budget, demos, kind, strategy) if strategy else None,
                         EVAL_SEED + 1000 * seed, study["episodes"], study["old_episodes"], out, suite.recipe.settle,
-                        run_index=run)
+                        run_index=run, **(options or {}))
 
     for seed in range(seeds):
         for kind in KINDS["full"]:
@@ -85,19 +94,19 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
                 jobs[(kind, "pretrained", seed)] = job(ckpt, kind, None, 0, seed)
     for demos in study["demos"]:  # the first number of demonstrations first: a run cut short has it whole
         for seed in range(seeds):
-            for strategy, kinds in KINDS.items():
+            for row, kinds in KINDS.items():
+                strategy, options = VARIANTS.get(row, (row, {}))
                 for kind in kinds:
-                    if demos in study.get("repeated_only", ()) and (kind, strategy) not in REPEATED:
+                    if demos in study.get("repeated_only", ()) and (kind, row) not in REPEATED:
                         continue
-                    name = f"{kind}/{strategy}/{demos}"
+                    name = f"{kind}/{row}/{demos}"
                     ckpt = pretrained_checkpoint(pretrained, kind, seed)
-                    r = data["rows"].setdefault(name, {"kind": kind, "strategy": strategy, "demos": demos,
-                                                       "per_seed": []})
+                    r = data["rows"].setdefault(name, {"kind": kind, "strategy": row, "demos": demos, "per_seed": []})
                     s = suite.adapt_settings(budget, demos, kind, strategy)
-                    for run in range(2 if (kind, strategy) in REPEATED else 1):
+                    for run in range(2 if (kind, row) in REPEATED else 1):
                         kept = [e for e in old_rows.get(name, {}).get("per_seed", [])
                                 if same(e, seed=seed, pretrained_checkpoint=repo_relative(ckpt), steps=s.steps,
-                                        batch=s.batch, lr=s.lr) and e.get("run", 0) == run
+                                        batch=s.batch, lr=s.lr, copy=options.get("copy")) and e.get("run", 0) == run
                                 and (e.get("old_data") or {}).get("retention") == (
                                     suite.retention_of(strategy, RETENTION) if strategy in RETAINED else None)]
                         if kept:
@@ -105,9 +114,9 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
                             continue
                         # committed (notebooks 07, 09): FDP's first run of seed 0 at the first number of demos
                         keep = kind == "fdp" and seed == 0 and run == 0 and demos == study["demos"][0]
-                        path = table.checkpoint(f"{kind}_{strategy}_d{demos}_s{seed}{f'_r{run}' if run else ''}.pt",
+                        path = table.checkpoint(f"{kind}_{row}_d{demos}_s{seed}{f'_r{run}' if run else ''}.pt",
                                                 keep=keep)
-                        jobs[(kind, strategy, demos, seed, run)] = job(ckpt, kind, strategy, demos, seed, path, run)
+                        jobs[(kind, row, demos, seed, run)] = job(ckpt, kind, strategy, demos, seed, path, run, options)
     for r in [*data["rows"].values(), *data["pretrained"].values()]:
         if r["per_seed"]:
             summarize_row(r)
