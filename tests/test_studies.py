@@ -158,7 +158,8 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     entry = {"seed": 0, "pretrained_checkpoint": repo_relative(ckpt), "steps": 1000, "batch": 128, "lr": 1e-3,
              "new": scores, "old": scores}
     kept = {"fdp/full/10": {"per_seed": [entry]},
-            "fdp/new_module_anchored/10": {"per_seed": [{**entry, "old_data": {"retention": 1.0}}]}}
+            "fdp/new_module_anchored/10": {"per_seed": [{**entry, "old_data": {
+                "retention": suite("metaworld").retention_of("new_module_anchored")}}]}}
     out = tmp_path / "results" / "kept.json"
     out.write_text(json.dumps({"experiment_id": "metaworld-adaptation", "budget": "course", "rows": kept}))
     planned.clear()

@@ -194,9 +194,13 @@ ADAPT_BUDGET = {
     "course": dict(steps=1000, batch=128, lr=1e-3, val_points=10),
     "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
 }
-# The strategies that keep the old skills (fdp_lite.adapt.RETAINED) are not tuned on MetaWorld yet
-# (declared before their first MetaWorld result): no `retention` or `adapt_own` rows, so each trains at
-# λ = 1 (fdp_lite.pipeline.RETENTION) with the course row above, reading 25 demonstrations per old task.
+# The strategies that keep the old skills (fdp_lite.adapt.RETAINED) first ran untuned on MetaWorld
+# (declared before their first MetaWorld result): λ = 1 (fdp_lite.pipeline.RETENTION) and the course
+# row above, reading 25 demonstrations per old task. Then `reproduce metaworld-retention-tuning` chose
+# λ on validation seeds (data/results/metaworld_retention_tuning.json; the mean of the new and the old
+# tasks): anchored λ = 0.1 (new 0.90, old 0.97; λ 1: 0.75, 0.97), gated λ = 0.1 (new 0.90, old 0.98;
+# λ 1: 0.85, 0.98). Their steps and learning rate are still the shared row's (no `adapt_own`).
+RETENTION = {"new_module_anchored": 0.1, "new_module_gated": 0.1}
 # the adaptation study: the paper's 10 demonstrations and 60 episodes per new task; the old tasks'
 # forgetting, beyond the paper, on 20
 ADAPTATION = {"fast": dict(demos=(3,), episodes=3, old_episodes=2),
@@ -227,6 +231,6 @@ METAWORLD = MetaWorldSuite(
     name="metaworld", title="MetaWorld",
     tasks={**dict.fromkeys(MULTITASK, "pretrain"), **dict.fromkeys(ADAPT, "adapt")},
     obs_dim=OBS_DIM, action_spaces={"delta": ACTION_DIM}, recipe=RECIPE, recipe_reason=RECIPE_REASON,
-    recipe_actions=("delta",), budget=BUDGET, adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION,
+    recipe_actions=("delta",), budget=BUDGET, adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION, retention=RETENTION,
     multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
     camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True, videos=False)
