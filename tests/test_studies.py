@@ -158,6 +158,8 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     entry = {"seed": 0, "pretrained_checkpoint": repo_relative(ckpt), "steps": 1000, "batch": 128, "lr": 1e-3,
              "new": scores, "old": scores}
     kept = {"fdp/full/10": {"per_seed": [entry]},
+            "fdp/new_module_paper/10": {"per_seed": [{**entry, "copy": "random"}]},
+            "fdp/new_module_gated_all/10": {"per_seed": [{**entry, "old_data": {"retention": 0.1}}]},  # not "all"
             "fdp/new_module_anchored/10": {"per_seed": [{**entry, "old_data": {
                 "retention": suite("metaworld").retention_of("new_module_anchored")}}]}}
     out = tmp_path / "results" / "kept.json"
@@ -166,6 +168,7 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     table = adaptation.reproduce("course", 1, out, "metaworld", pretrained, progress=False)
     fdp_jobs = {(key[1], key[4]) for key in planned if key[0] == "fdp" and key[1] != "pretrained"}
     assert ("full", 1) in fdp_jobs and ("full", 0) not in fdp_jobs and ("new_module_anchored", 0) not in fdp_jobs
+    assert ("new_module_paper", 0) not in fdp_jobs and ("new_module_gated_all", 0) in fdp_jobs
     assert table["rows"]["fdp/full/10"]["per_seed"] == [entry]
     assert {j.settings.demos for j in adapted} == {10} and {j.episodes for j in planned.values()} == {60}
     assert {j.old_episodes for j in planned.values()} == {20} and {j.settings.steps for j in adapted} == {1000}

@@ -106,7 +106,7 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
                     for run in range(2 if (kind, row) in REPEATED else 1):
                         kept = [e for e in old_rows.get(name, {}).get("per_seed", [])
                                 if same(e, seed=seed, pretrained_checkpoint=repo_relative(ckpt), steps=s.steps,
-                                        batch=s.batch, lr=s.lr, copy=options.get("copy")) and e.get("run", 0) == run
+                                        batch=s.batch, lr=s.lr) and e.get("run", 0) == run and copied_as(e, options)
                                 and (e.get("old_data") or {}).get("retention") == (
                                     suite.retention_of(strategy, RETENTION) if strategy in RETAINED else None)]
                         if kept:
@@ -233,6 +233,12 @@ def retention_summary(data, demos, names=None):
                "old tasks": interval(d["old"])} for pair, d in data.get("paired", {}).items()
               if pair.endswith(f"({demos} demos)")]
     return {"points": points, "rows": rows, "paired": paired}
+
+
+def copied_as(entry, options):
+    """Whether an entry was adapted with a VARIANTS row's copy option, or, for the other rows, with the
+    copy its strategy makes itself (the most used component; new_module_paper: a random one)."""
+    return entry.get("copy") == options["copy"] if "copy" in options else entry.get("copy") in (None, "random")
 
 
 def same(entry, **want):
