@@ -193,7 +193,7 @@ def test_arm_adaptation_adds_100_demos_for_the_repeated_rows_and_keeps_its_table
     assert {j.settings.demos for j in planned.values() if j.strategy} == {10, 50, 100}
     out.write_text(json.dumps({"experiment_id": "arm-adaptation", "budget": "course",
                                "demos_per_task": [10, 50, 100, 200], "rows": {}}))
-    with pytest.raises(ResultsError, match=r"demos_per_task: \[10, 50, 100, 200\] there, \[10, 50, 100\] here"):
+    with pytest.raises(ResultsError, match=r"demos_per_task: \[10, 50, 100, 200\] there, \[10, 100, 50\] here"):
         adaptation.reproduce("course", 1, out, progress=False)
 
 

@@ -65,13 +65,14 @@ ADAPT_OWN = {"course": {"fdp/new_module_anchored": dict(steps=1000, lr=1e-3),
 # (old 1.00 at each of 0.1, 1, 10; new 0.45, 0.45, 0.425: the smaller of the tied two)
 RETENTION = {"new_module_anchored": 1.0, "new_module_gated": 0.1}
 
-# The adaptation study (`reproduce arm-adaptation`): demonstrations per new task, evaluation
-# episodes per new task and per old task (the old tasks' forgetting, beyond the paper); at 100
-# demonstrations per new task only the rows the conclusions rest on (`repeated_only`: the study's
-# REPEATED rows)
+# The adaptation study (`reproduce arm-adaptation`): demonstrations per new task, in the order they
+# run (10 and 100 first: the retaining modules are measured against full fine-tuning there, so a run
+# cut short has those whole), evaluation episodes per new task and per old task (the old tasks'
+# forgetting, beyond the paper); at 100 demonstrations per new task only the rows the conclusions
+# rest on (`repeated_only`: the study's REPEATED rows)
 ADAPTATION = {"fast": dict(demos=(3,), episodes=2, old_episodes=2),
-              "course": dict(demos=(10, 50, 100), repeated_only=(100,), episodes=40, old_episodes=40),
-              "full": dict(demos=(10, 50, 100), repeated_only=(100,), episodes=100, old_episodes=100)}
+              "course": dict(demos=(10, 100, 50), repeated_only=(100,), episodes=40, old_episodes=40),
+              "full": dict(demos=(10, 100, 50), repeated_only=(100,), episodes=100, old_episodes=100)}
 
 
 def load(module):

@@ -92,7 +92,7 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
                 r["per_seed"].append(kept[0])
             else:
                 jobs[(kind, "pretrained", seed)] = job(ckpt, kind, None, 0, seed)
-    for demos in study["demos"]:  # the first number of demonstrations first: a run cut short has it whole
+    for demos in study["demos"]:  # in the suite's order: a run cut short has the first ones whole
         for seed in range(seeds):
             for row, kinds in KINDS.items():
                 strategy, options = VARIANTS.get(row, (row, {}))
