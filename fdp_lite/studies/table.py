@@ -18,7 +18,7 @@ from ..stats import wilson_interval
 # what to do about a results file a run will not resume (the command's flags)
 CHOOSE = "it is left as it is: choose another path with --out, or pass --overwrite to start a new table there"
 # the header fields that say how a table's results were made: a run resumes a table only when these agree
-# settings a run may extend: a table whose list is a part of this run's is resumed (its rows are kept)
+# settings a run may extend or reorder: a table whose list is a part of this run's is resumed (its rows are kept)
 EXTENDABLE = ("demos_per_task",)
 SETTINGS = ("budget_settings", "policy_settings", "recipe", "tasks", "settings", "new_tasks", "old_tasks", "batch",
             "demos_per_task", "policy", "base", "steps", "mode", "modes", "seed", "pretrained_results", "old_data")
@@ -102,7 +102,7 @@ class ResultsTable:
         as_saved = json.loads(json.dumps(fields))  # tuples as lists, as the file has them
         differ = [k for k in SETTINGS if k in fields and k in self.old and self.old[k] != as_saved[k]
                   and not (k in EXTENDABLE and isinstance(self.old[k], list) and isinstance(as_saved[k], list)
-                           and set(self.old[k]) < set(as_saved[k]))]
+                           and set(self.old[k]) <= set(as_saved[k]))]
         if differ:
             shown = "; ".join(f"{k}: {_short(self.old[k])} there, {_short(fields[k])} here" for k in differ)
             raise ResultsError(f"--out {self.path}: made with other settings than this run's ({shown}); {CHOOSE}")
