@@ -21,7 +21,7 @@ POLICY_KINDS = ("dp", "fdp", "sdp", "mode")
 # fdp_lite.adapt.STRATEGIES (checked by a test; the CLI does not import torch to list them)
 STRATEGIES = ("full", "router", "router_encoder", "new_module", "new_module_paper", "new_module_anchored",
               "new_module_gated", "full_distill", "full_replay")
-COPIES = ("most_used", "least_used")  # fdp_lite.pipeline.COPIES (checked by the same test)
+COPIES = ("most_used", "least_used", "all")  # fdp_lite.pipeline.COPIES (checked by the same test)
 
 
 # -- argument types: a bad value is a usage error naming the flag ---------------------------------
