@@ -160,7 +160,7 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     kept = {"fdp/full/10": {"per_seed": [entry]},
             "fdp/new_module_paper/10": {"per_seed": [{**entry, "copy": "random"}]},
             "fdp/new_module_gated_all/10": {"per_seed": [{**entry, "old_data": {"retention": 0.1}}]},  # not "all"
-            "fdp/new_module_anchored/10": {"per_seed": [{**entry, "old_data": {
+            "fdp/new_module_anchored/10": {"per_seed": [{**entry, "lr": 3e-3, "old_data": {  # its own setting
                 "retention": suite("metaworld").retention_of("new_module_anchored")}}]}}
     out = tmp_path / "results" / "kept.json"
     out.write_text(json.dumps({"experiment_id": "metaworld-adaptation", "budget": "course", "rows": kept}))
@@ -171,7 +171,10 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     assert ("new_module_paper", 0) not in fdp_jobs and ("new_module_gated_all", 0) in fdp_jobs
     assert table["rows"]["fdp/full/10"]["per_seed"] == [entry]
     assert {j.settings.demos for j in adapted} == {10} and {j.episodes for j in planned.values()} == {60}
-    assert {j.old_episodes for j in planned.values()} == {20} and {j.settings.steps for j in adapted} == {1000}
+    assert {j.old_episodes for j in planned.values()} == {20}
+    own = {(k[0], k[1]): (j.settings.steps, j.settings.lr) for k, j in planned.items() if k[1] != "pretrained"}
+    assert own[("dp", "full")] == (1000, 1e-3) and own[("fdp", "new_module_gated")] == (2000, 1e-3)  # Suite.adapt_own
+    assert own[("fdp", "new_module_gated_all")] == own[("fdp", "new_module_gated")]
     assert {j.new_tasks for j in planned.values()} == {("door-close", "drawer-close", "disassemble", "window-open")}
     with pytest.raises(FileNotFoundError, match=r"reproduce metaworld-multitask --seeds 3"):
         adaptation.reproduce("course", 3, tmp_path / "results" / "x.json", "metaworld", pretrained, progress=False)
@@ -482,6 +485,18 @@ def test_every_committed_table_is_resumed_by_this_code(tmp_path, monkeypatch):
                 studies.reproduce(table["experiment_id"], **options)  # a machine with other modes: its own table
             continue
         studies.reproduce(table["experiment_id"], **options)
+
+
+def test_each_suites_own_adaptation_settings_are_its_committed_tuning_choice():
+    """Suite.adapt_own holds what `reproduce <suite>-adapt-tuning` chose for each retaining strategy."""
+    from fdp_lite.envs import suite
+
+    for name in ("arm", "metaworld"):
+        chosen = json.loads(Path(f"data/results/{name}_adapt_tuning.json").read_text())["choice_by_strategy"]
+        own = suite(name).adapt_own["course"]
+        assert set(own) == set(chosen), name
+        for strategy, c in chosen.items():
+            assert (own[strategy]["steps"], own[strategy]["lr"]) == (c["steps"], c["lr"]), (name, strategy)
 
 
 def test_retention_tuning_plans_each_weight_on_validation_seeds(tmp_path, monkeypatch):

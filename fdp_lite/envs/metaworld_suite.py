@@ -199,8 +199,15 @@ ADAPT_BUDGET = {
 # row above, reading 25 demonstrations per old task. Then `reproduce metaworld-retention-tuning` chose
 # λ on validation seeds (data/results/metaworld_retention_tuning.json; the mean of the new and the old
 # tasks): anchored λ = 0.1 (new 0.90, old 0.97; λ 1: 0.75, 0.97), gated λ = 0.1 (new 0.90, old 0.98;
-# λ 1: 0.85, 0.98). Their steps and learning rate are still the shared row's (no `adapt_own`).
+# λ 1: 0.85, 0.98). Then `reproduce metaworld-adapt-tuning` gave each its own steps and learning rate
+# (data/results/metaworld_adapt_tuning.json: the best mean of new-task and old-task success on
+# validation seeds among 1000 steps at lr 1e-3 or 3e-3 and 2000 steps at 1e-3, one run each, training
+# at most 2 minutes; the gated module with every component copied takes the gated module's).
 RETENTION = {"new_module_anchored": 0.1, "new_module_gated": 0.1}
+ADAPT_OWN = {"course": {"fdp/new_module_anchored": dict(steps=1000, lr=3e-3),
+                        "fdp/new_module_gated": dict(steps=2000, lr=1e-3),
+                        "fdp/full_distill": dict(steps=1000, lr=3e-3), "dp/full_distill": dict(steps=1000, lr=1e-3),
+                        "fdp/full_replay": dict(steps=1000, lr=3e-3), "dp/full_replay": dict(steps=1000, lr=1e-3)}}
 # the adaptation study: the paper's 10 demonstrations and 60 episodes per new task; the old tasks'
 # forgetting, beyond the paper, on 20
 ADAPTATION = {"fast": dict(demos=(3,), episodes=3, old_episodes=2),
@@ -232,5 +239,5 @@ METAWORLD = MetaWorldSuite(
     tasks={**dict.fromkeys(MULTITASK, "pretrain"), **dict.fromkeys(ADAPT, "adapt")},
     obs_dim=OBS_DIM, action_spaces={"delta": ACTION_DIM}, recipe=RECIPE, recipe_reason=RECIPE_REASON,
     recipe_actions=("delta",), budget=BUDGET, adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION, retention=RETENTION,
-    multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
+    adapt_own=ADAPT_OWN, multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
     camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True, videos=False)
