@@ -103,12 +103,22 @@ def split_episodes(demos, fraction=VAL_FRACTION):
     return demos.subset(np.flatnonzero(~val)), (demos.subset(np.flatnonzero(val)) if val.any() else None)
 
 
-def policy_config(kind, sizes, suite, recipe=None, width=None, components=None):
+def check_router(kind, router):
+    """A router setting (TrainSettings.router) is FDP's alone: a ValueError for another kind."""
+    if router is not None and kind != "fdp":
+        raise ValueError(f"router: got {router!r} for a {kind!r} policy, expected None (the router setting is FDP's)")
+
+
+def policy_config(kind, sizes, suite, recipe=None, width=None, components=None, router=None):
     """The PolicyConfig for `kind` on data of these sizes under `recipe` (default the suite's),
-    parameter-matched to FDP (FDP's component width `width` and number of components, default POLICY's)."""
+    parameter-matched to FDP (FDP's component width `width` and number of components, default POLICY's,
+    with its learned router). `router` "uniform": FDP's router frozen at 1/K (FDP only)."""
+    check_router(kind, router)
     policy = {**POLICY, **({"width": width} if width else {}), **({"num_components": components} if components else {})}
     cfg = PolicyConfig(**sizes, **policy, **suite.policy_fields(recipe or suite.recipe, sizes["obs_dim"]))
-    return cfg if kind == "fdp" else match_params(kind, cfg, make_policy("fdp", cfg))
+    if kind == "fdp":
+        return cfg.replace(router_mode=router) if router else cfg
+    return match_params(kind, cfg, make_policy("fdp", cfg))
 
 
 @torch.no_grad()
@@ -135,6 +145,7 @@ def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None,
         raise ValueError(f"recipe, settings: got {type(recipe).__name__}, {type(s).__name__}, expected a "
                          f"fdp_lite.settings.Recipe and TrainSettings")
     suite.check_recipe(recipe)
+    check_router(kind, s.router)
     held_out = [t for t in names if suite.split_of(t) != "pretrain"]
     if held_out:
         warnings.warn(f"tasks: {held_out} are held out for adaptation (split 'adapt'); training on them "
@@ -145,7 +156,8 @@ def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None,
     fields = suite.policy_fields(recipe, demos.obs_dim)
     data = SequenceDataset(train_demos, action_space=fields["action_space"])
     torch.manual_seed(seed)
-    policy = make_policy(kind, policy_config(kind, data.policy_sizes(), suite, recipe, s.width, s.components))
+    policy = make_policy(kind, policy_config(kind, data.policy_sizes(), suite, recipe, s.width, s.components,
+                                                    s.router))
     fit_normalizer(policy, data)
     log = {"suite": suite.name, "tasks": names, "policy": kind, "budget": budget, "seed": seed,
            "params": policy.num_params(), "recipe": recipe.to_dict(), "demos_per_task": s.demos,

@@ -16,6 +16,7 @@ ACTIONS = ("joint_abs", "joint_rel", "ee_abs", "ee_rel", "delta")
 OBS = ("all", "absolute")
 GRIPPERS = ("raw", "binary")
 TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")  # fdp_lite.train explains each
+ROUTERS = ("softmax", "uniform")  # FDP's router: learned, or frozen at 1/K (fdp_lite.policies.fdp.Router)
 
 
 def _choice(name, value, allowed):
@@ -69,7 +70,8 @@ class Recipe:
 class TrainSettings:
     """One run's training: demonstrations per task, gradient steps, batch, learning rate,
     validation-MSE measurements along the way, the training mode (TRAIN_MODES), and FDP's component
-    width and number of components (None: the course policy's, `fdp_lite.pipeline.POLICY`)."""
+    width, number of components and router (ROUTERS; None: the course policy's, `fdp_lite.pipeline.POLICY`,
+    a learned softmax router)."""
     demos: int
     steps: int
     batch: int
@@ -78,6 +80,7 @@ class TrainSettings:
     mode: str = "auto"
     width: int = None
     components: int = None
+    router: str = None
 
     def __post_init__(self):
         for name in ("demos", "steps", "batch", "val_points"):
@@ -89,6 +92,8 @@ class TrainSettings:
             raise ValueError(f"settings lr: got {self.lr!r}, expected a number > 0")
         if self.mode not in TRAIN_MODES:
             raise ValueError(f"settings mode: got {self.mode!r}, expected one of {', '.join(TRAIN_MODES)}")
+        if self.router is not None and self.router not in ROUTERS:
+            raise ValueError(f"settings router: got {self.router!r}, expected None or one of {', '.join(ROUTERS)}")
 
     def to_dict(self):
         return asdict(self)

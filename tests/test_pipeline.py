@@ -52,6 +52,25 @@ def test_train_takes_typed_recipe_and_settings(demos_dir, tmp_path):
         train_policy("reach", "dp", "fast", recipe={"action": "joint_abs"}, demos_dir=demos_dir, progress=False)
 
 
+def test_train_with_fdps_router_frozen_at_uniform(demos_dir, tmp_path):
+    """TrainSettings(router="uniform"): FDP's weights are 1/K on every observation, nothing routes."""
+    from fdp_lite.studies.jobs import TrainJob
+
+    arm = suite("arm")
+    settings = arm.train_settings("fast", steps=4, val_points=2, router="uniform")
+    train_policy("reach", "fdp", "fast", out=tmp_path / "u.pt", demos_dir=demos_dir, progress=False, settings=settings)
+    policy = load_checkpoint(tmp_path / "u.pt", kind="fdp")
+    assert policy.config.router_mode == "uniform" and not list(policy.router.parameters())
+    assert torch.equal(policy.weights(torch.randn(3, policy.config.n_obs_steps, 55)), torch.full((3, 4), 0.25))
+    job = TrainJob("fdp", ("reach",), 0, "fast", tmp_path / "u.pt", arm.recipe, settings, VAL_SEED, 1)
+    assert job.done() and not TrainJob("fdp", ("reach",), 0, "fast", tmp_path / "u.pt", arm.recipe,
+                                       settings.replace(router=None), VAL_SEED, 1).done()  # a learned router's job
+    with pytest.raises(ValueError, match=r"router: got 'uniform' for a 'dp' policy, expected None"):
+        train_policy("reach", "dp", "fast", demos_dir=demos_dir, progress=False, settings=settings)
+    with pytest.raises(ValueError, match=r"settings router: got 'argmax', expected None or one of softmax, uniform"):
+        settings.replace(router="argmax")
+
+
 def test_held_out_tasks_for_pretraining_warn(demos_dir, tmp_path):
     with pytest.warns(UserWarning, match=r"tasks: \['cube-blue'\] are held out for adaptation"):
         train_policy("reach,cube-blue", "dp", "fast", out=tmp_path / "dp.pt", demos_dir=demos_dir, progress=False)

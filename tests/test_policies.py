@@ -57,6 +57,11 @@ def test_router_modes_and_masks():
     assert torch.allclose(aff(f).sum(-1), torch.ones(7), atol=1e-5)
     raw = Router(6, 4, 16, "raw", learn_temperature=False)
     assert torch.allclose(raw(f), raw.net(f))
+    uni = Router(6, 4, 16, "uniform")  # the control: 1/K everywhere, nothing to train
+    assert torch.equal(uni(f), torch.full((7, 4), 0.25)) and not list(uni.parameters())
+    assert torch.allclose(uni(f, mask=[True, False, True, True]), torch.tensor([1 / 3, 0, 1 / 3, 1 / 3]).expand(7, 4))
+    fdp, plain = make_policy("fdp", CFG.replace(router_mode="uniform")), make_policy("fdp", CFG)
+    assert plain.num_params() - fdp.num_params() == sum(p.numel() for p in plain.router.parameters())
 
 
 @pytest.mark.parametrize("kind", ["dp", "fdp", "sdp", "mode"])
@@ -226,7 +231,7 @@ def test_checkpoint_of_another_policy_kind(tmp_path):
 SAMPLE_CFG = CFG.replace(prediction="sample")
 
 
-@pytest.mark.parametrize("mode", ["softmax", "raw", "affine"])
+@pytest.mark.parametrize("mode", ["softmax", "raw", "affine", "uniform"])
 def test_fdp_sample_prediction_composes_in_eps_space(mode):
     torch.manual_seed(0)
     policy = make_policy("fdp", SAMPLE_CFG.replace(router_mode=mode))

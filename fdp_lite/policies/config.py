@@ -2,7 +2,7 @@
 from dataclasses import asdict, dataclass, fields
 
 NETS = ("mlp", "unet")
-ROUTER_MODES = ("softmax", "raw", "affine")
+ROUTER_MODES = ("softmax", "raw", "affine", "uniform")  # uniform: w_i = 1/K, no router network
 PREDICTIONS = ("epsilon", "sample")
 ACTION_SPACES = ("joint", "ee", "delta")  # arm joint / end-effector targets; MetaWorld hand moves
 

@@ -18,8 +18,11 @@ from .base import Policy
 class Router(nn.Module):
     """Linear(in → hidden) → Mish → Linear(hidden → K); logits / (softplus(T) + 0.01) if learned.
 
-    Modes: 'softmax' (weights ≥ 0, sum 1), 'raw' (the logits), 'affine' (logits − mean + 1/K).
-    A boolean `mask` (K,) switches components off: logit −inf under softmax, weight 0 otherwise.
+    Modes: 'softmax' (weights ≥ 0, sum 1), 'raw' (the logits), 'affine' (logits − mean + 1/K), and
+    'uniform' (w_i = 1/K whatever the observation, no network: the control that asks whether the
+    router does anything; FDP is then an ensemble of K denoisers averaged).
+    A boolean `mask` (K,) switches components off: logit −inf under softmax and uniform (the weight
+    shared among the others), weight 0 otherwise.
     """
 
     def __init__(self, in_dim, num_components, hidden=256, mode="softmax", learn_temperature=True):
@@ -29,6 +32,9 @@ class Router(nn.Module):
         if not isinstance(num_components, int) or num_components < 1:
             raise ValueError(f"num_components: got {num_components!r}, expected an integer K >= 1")
         self.mode, self.num_components = mode, num_components
+        if mode == "uniform":
+            self.net, self.temperature = None, None
+            return
         self.net = nn.Sequential(nn.Linear(in_dim, hidden), nn.Mish(), nn.Linear(hidden, num_components))
         self.temperature = nn.Parameter(torch.zeros(())) if learn_temperature else None
 
@@ -37,6 +43,8 @@ class Router(nn.Module):
         return F.softplus(self.temperature) + 0.01 if self.temperature is not None else 1.0
 
     def logits(self, features):
+        if self.net is None:  # uniform
+            return features.new_zeros(features.shape[0], self.num_components)
         return self.net(features) / self.divisor()
 
     def forward(self, features, mask=None):
@@ -46,7 +54,7 @@ class Router(nn.Module):
             mask = torch.as_tensor(mask, dtype=torch.bool, device=z.device)
             if mask.shape != (k,) or not mask.any():
                 raise ValueError(f"mask: got {tuple(mask.tolist())}, expected K={k} booleans with at least one True")
-        if self.mode == "softmax":
+        if self.mode in ("softmax", "uniform"):
             return torch.softmax(z if mask is None else z.masked_fill(~mask, float("-inf")), dim=-1)
         w = z if self.mode == "raw" else z - z.mean(-1, keepdim=True) + 1.0 / k
         return w if mask is None else w * mask
@@ -156,8 +164,9 @@ class FactorizedDiffusionPolicy(Policy):
 
         def composed(x, t):
             y = compose(w, self.component_outputs(x, t, cond))
-            # softmax weights sum to 1: skip the (1 − Σ w) term, which would only add rounding error
-            if self.config.prediction == "sample" and not (weights is None and self.router.mode == "softmax"):
+            # softmax and uniform weights sum to 1: skip the (1 − Σ w) term, which would only add rounding error
+            if self.config.prediction == "sample" and not (weights is None and self.router.mode in ("softmax",
+                                                                                                     "uniform")):
                 rest = (1 - w.sum(-1)).view(-1, *([1] * (x.dim() - 1)))
                 y = y + rest * x / self.schedule.alpha_bar_like(t, x).sqrt()
             return y

@@ -54,7 +54,7 @@ class TrainJob:
 
     def done(self):
         """Whether the checkpoint exists and was trained for exactly this job (kind, seed, recipe,
-        steps, batch, demos, tasks, budget, width, components, training mode); an unreadable file
+        steps, batch, demos, tasks, budget, width, components, FDP's router, training mode); an unreadable file
         is not."""
         if not Path(self.checkpoint).exists():
             return False
@@ -69,6 +69,7 @@ class TrainJob:
                 and e.get("tasks") == list(self.tasks) and e.get("budget") == self.budget
                 and (s.width is None or self.kind != "fdp" or c.width == s.width)
                 and (s.components is None or self.kind != "fdp" or c.num_components == s.components)
+                and (self.kind != "fdp" or c.router_mode == (s.router or "softmax"))
                 and (s.mode == "auto" or e.get("train_mode", "fp32") == resolve_mode(s.mode, s.steps)))
 
 
