@@ -55,7 +55,7 @@ VAL_FRACTION = 0.1
 DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-dim observation, ee actions)
 # the log keys a trained checkpoint keeps as its `extra` (what `studies` checks a checkpoint against)
 TRAIN_EXTRA = ("suite", "tasks", "budget", "seed", "train_seconds", "steps", "batch", "recipe", "demos_per_task",
-               "train_mode")
+               "expert_mode", "train_mode")
 OLD_DEMOS = 25     # old-task demonstrations per task a retention strategy reads (fdp_lite.adapt.READS)
 RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored, Gated, Rehearsed)
 # which component an FDP new module copies (adapt_policy's `copy`); "all": every one (new_module_gated only)
@@ -65,15 +65,19 @@ ADAPT_EXTRA = ("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "
                "train_mode", "old_data", "copy", "new_width")
 
 
-def demo_file(task, episodes, settle=0):
-    """The cached demonstration file of `task` under build/demos/."""
-    return build_dir("demos") / f"{task}_{episodes}{f'_settle{settle}' if settle else ''}_v{DEMOS_VERSION}.npz"
+def demo_file(task, episodes, settle=0, mode=None):
+    """The cached demonstration file of `task` under build/demos/ (`mode`: the expert's one way, see collect)."""
+    return build_dir("demos") / (f"{task}_{episodes}{f'_settle{settle}' if settle else ''}"
+                                 f"{f'_mode{mode}' if mode is not None else ''}_v{DEMOS_VERSION}.npz")
 
 
-def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0):
+def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0, mode=None):
     """One demonstration file per task. With `demos_dir` the files must be there
     (`<dir>/<task>.npz`); otherwise they are collected into build/demos/ when absent
-    (`settle` expert steps past each success, see data.record_episode)."""
+    (`settle` expert steps past each success, see data.record_episode; `mode` see data.collect)."""
+    if demos_dir is not None and mode is not None:
+        raise ValueError(f"mode: got {mode!r} with demos_dir={str(demos_dir)!r}, expected None (the files there are "
+                         f"as they were collected)")
     paths = []
     for task in tasks:
         if demos_dir is not None:
@@ -84,9 +88,9 @@ def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0):
                                         f"(found {found or 'nothing'}); collect them with "
                                         f"`python -m fdp_lite collect --task {task} --episodes N --out {path}`")
         else:
-            path = demo_file(task, episodes, settle)
+            path = demo_file(task, episodes, settle, mode)
             if not path.exists():
-                collect(task, episodes, seed=0, out=path, progress=progress, settle_steps=settle)
+                collect(task, episodes, seed=0, out=path, progress=progress, settle_steps=settle, mode=mode)
         paths.append(path)
     return paths
 
@@ -151,7 +155,8 @@ def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None,
         warnings.warn(f"tasks: {held_out} are held out for adaptation (split 'adapt'); training on them "
                       f"leaks the adaptation tasks into pretraining", stacklevel=2)
     out = check_writable(out or build_dir("checkpoints") / f"{suite.name}_{kind}_s{seed}.pt")
-    demos = concat([load_demos(p) for p in demo_paths(names, s.demos, demos_dir, progress, recipe.settle)])
+    demos = concat([load_demos(p) for p in demo_paths(names, s.demos, demos_dir, progress, recipe.settle,
+                                                      s.expert_mode)])
     train_demos, val_demos = split_episodes(demos)
     fields = suite.policy_fields(recipe, demos.obs_dim)
     data = SequenceDataset(train_demos, action_space=fields["action_space"])
@@ -161,6 +166,7 @@ def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None,
     fit_normalizer(policy, data)
     log = {"suite": suite.name, "tasks": names, "policy": kind, "budget": budget, "seed": seed,
            "params": policy.num_params(), "recipe": recipe.to_dict(), "demos_per_task": s.demos,
+           "expert_mode": s.expert_mode,
            "config": policy.config.to_dict(), "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
            "steps": s.steps, "batch": s.batch, "lr": s.lr, "val_mse": []}

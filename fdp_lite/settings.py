@@ -13,9 +13,10 @@ from dataclasses import asdict, dataclass, fields, replace
 MAX_EPISODES = 1000
 PREDICTIONS = ("sample", "epsilon")
 ACTIONS = ("joint_abs", "joint_rel", "ee_abs", "ee_rel", "delta")
-OBS = ("all", "absolute")
+OBS = ("all", "absolute", "no_goal")
 GRIPPERS = ("raw", "binary")
 TRAIN_MODES = ("fp32", "fused", "bf16", "compile-bf16", "auto")  # fdp_lite.train explains each
+LATER = ("router", "expert_mode")  # TrainSettings fields added after the first committed tables
 ROUTERS = ("softmax", "uniform")  # FDP's router: learned, or frozen at 1/K (fdp_lite.policies.fdp.Router)
 
 
@@ -38,7 +39,8 @@ class Recipe:
                 joints), "ee_abs" / "ee_rel" (pinch-site position + hand yaw, absolute or minus the
                 current hand pose, executed through the arm's IK controller), or MetaWorld's "delta"
                 (the hand's position change: relative already)
-    obs         "all" or "absolute" (the arm observation without the object-minus-hand positions)
+    obs         "all", "absolute" (the arm observation without the object-minus-hand positions) or
+                "no_goal" (MetaWorld's without the goal position, which names the task all but outright)
     gripper     "raw" (the sampled command) or "binary" (snapped to -1 / +1)
     balance     draw each task's windows in equal share (else windows uniformly)
     settle      expert steps recorded past each demonstration's success (the goal reached and held)
@@ -71,7 +73,8 @@ class TrainSettings:
     """One run's training: demonstrations per task, gradient steps, batch, learning rate,
     validation-MSE measurements along the way, the training mode (TRAIN_MODES), and FDP's component
     width, number of components and router (ROUTERS; None: the course policy's, `fdp_lite.pipeline.POLICY`,
-    a learned softmax router)."""
+    a learned softmax router); `expert_mode`: demonstrations of the expert's way `expert_mode` only
+    (fdp_lite.data.collect; None: each episode's drawn, every way mixed)."""
     demos: int
     steps: int
     batch: int
@@ -81,10 +84,13 @@ class TrainSettings:
     width: int = None
     components: int = None
     router: str = None
+    expert_mode: int = None
 
     def __post_init__(self):
         for name in ("demos", "steps", "batch", "val_points"):
             _int(name, getattr(self, name), 1)
+        if self.expert_mode is not None:
+            _int("expert_mode", self.expert_mode, 0)
         for name in ("width", "components"):
             if getattr(self, name) is not None:
                 _int(name, getattr(self, name), 1)
@@ -96,7 +102,9 @@ class TrainSettings:
             raise ValueError(f"settings router: got {self.router!r}, expected None or one of {', '.join(ROUTERS)}")
 
     def to_dict(self):
-        return asdict(self)
+        """The fields as a dict; those added after results tables were committed (LATER) only when set,
+        so the settings those tables record still read the same."""
+        return {k: v for k, v in asdict(self).items() if k not in LATER or v is not None}
 
     def replace(self, **changes):
         return replace(self, **changes)

@@ -211,6 +211,20 @@ def test_collect_writes_only_successful_episodes(tmp_path, capsys):
     assert np.isfinite(demos.ee_pos).all()
 
 
+def test_collect_with_the_experts_mode_fixed_keeps_the_seeds_and_names_its_file(tmp_path, monkeypatch):
+    from fdp_lite import pipeline
+
+    mixed = data.collect("reach", 4, seed=0, progress=False)["demos"]
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path))
+    path = pipeline.demo_paths(["reach"], 4, progress=False, mode=1)[0]
+    one = data.load_demos(path)
+    assert path.name == f"reach_4_mode1_v{pipeline.DEMOS_VERSION}.npz" and one.metadata["expert_mode"] == 1
+    assert set(one.modes.tolist()) == {1} and set(mixed.modes.tolist()) == {0, 1}  # the same env seeds
+    assert one.seeds.tolist() == mixed.seeds.tolist()
+    with pytest.raises(ValueError, match=r"mode: got 1 with demos_dir='.*', expected None"):
+        pipeline.demo_paths(["reach"], 4, demos_dir=tmp_path, mode=1)
+
+
 def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
     from fdp_lite.exercises import ExerciseError
     from fdp_lite.exercises import data as ex

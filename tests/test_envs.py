@@ -32,8 +32,8 @@ def env_of(name):
     return _ENVS[name]
 
 
-def run_episode(name, seed, expert_seed=0):
-    env, ex = env_of(name), make_expert(name, seed=expert_seed)
+def run_episode(name, seed, expert_seed=0, mode=None):
+    env, ex = env_of(name), make_expert(name, seed=expert_seed, mode=mode)
     obs = [env.reset(seed=seed)]
     ex.reset(env)
     done = False
@@ -138,6 +138,24 @@ def test_multimodal_experts_take_both_modes():
         mid_x = 0.5 * (start[0] + tgt[0])
         side.setdefault(mode, []).append(ee[len(ee) // 4, 0] - mid_x)
     assert np.mean(side[0]) < 0 < np.mean(side[1])
+
+
+def test_an_expert_with_a_fixed_mode_takes_it_in_every_episode_and_nothing_else_changes():
+    env, seen = env_of("reach"), []
+    for s in range(6):  # one expert per episode, seeded by it, as collect makes them
+        drawn, fixed = make_expert("reach", seed=s), make_expert("reach", seed=s, mode=1)
+        env.reset(seed=s)
+        drawn.reset(env)
+        env.reset(seed=s)
+        fixed.reset(env)
+        assert fixed.mode == 1
+        seen.append(drawn.mode)
+    assert set(seen) == {0, 1}  # the drawn ones took both
+    s = seen.index(1)  # an episode whose drawn mode is 1 is the same episode with the mode fixed at 1
+    assert np.array_equal(run_episode("reach", s, s)[0], run_episode("reach", s, s, mode=1)[0])
+    for name, mode in (("stack", 1), ("reach", 2)):
+        with pytest.raises(ValueError, match=rf"mode: got {mode} for '{name}', expected None or one of"):
+            make_expert(name, mode=mode)
 
 
 def test_tasks_command_json(capsys):

@@ -12,6 +12,11 @@ def test_an_environment_of_an_unknown_task_is_refused():
         mw.MetaWorldEnv("door-opn")
 
 
+def test_metaworlds_experts_have_no_modes_to_fix():
+    with pytest.raises(ValueError, match=r"mode: got 0, expected None \(MetaWorld's experts have one way"):
+        mw.METAWORLD.make_expert("door-open", mode=0)
+
+
 def test_a_seed_is_one_episode_and_seed_blocks_are_other_variations():
     env = mw.MetaWorldEnv("drawer-open")
     a, b = env.reset(seed=3), env.reset(seed=3)

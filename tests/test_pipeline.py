@@ -61,10 +61,16 @@ def test_train_with_fdps_router_frozen_at_uniform(demos_dir, tmp_path):
     train_policy("reach", "fdp", "fast", out=tmp_path / "u.pt", demos_dir=demos_dir, progress=False, settings=settings)
     policy = load_checkpoint(tmp_path / "u.pt", kind="fdp")
     assert policy.config.router_mode == "uniform" and not list(policy.router.parameters())
+    assert settings.to_dict()["router"] == "uniform" and "router" not in arm.train_settings("fast").to_dict()
     assert torch.equal(policy.weights(torch.randn(3, policy.config.n_obs_steps, 55)), torch.full((3, 4), 0.25))
     job = TrainJob("fdp", ("reach",), 0, "fast", tmp_path / "u.pt", arm.recipe, settings, VAL_SEED, 1)
     assert job.done() and not TrainJob("fdp", ("reach",), 0, "fast", tmp_path / "u.pt", arm.recipe,
                                        settings.replace(router=None), VAL_SEED, 1).done()  # a learned router's job
+    assert not TrainJob("fdp", ("reach",), 0, "fast", tmp_path / "u.pt", arm.recipe, settings.replace(expert_mode=0),
+                        VAL_SEED, 1).done()  # trained on every mode's demonstrations, not on mode 0's
+    with pytest.raises(ValueError, match=r"mode: got 0 with demos_dir="):
+        train_policy("reach", "fdp", "fast", demos_dir=demos_dir, progress=False,
+                     settings=settings.replace(expert_mode=0))
     with pytest.raises(ValueError, match=r"router: got 'uniform' for a 'dp' policy, expected None"):
         train_policy("reach", "dp", "fast", demos_dir=demos_dir, progress=False, settings=settings)
     with pytest.raises(ValueError, match=r"settings router: got 'argmax', expected None or one of softmax, uniform"):

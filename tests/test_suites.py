@@ -69,6 +69,13 @@ def test_recipes_set_the_policy_fields():
         mw.policy_fields(Recipe(action="joint_rel"), 39)
     with pytest.raises(ValueError, match=r"recipe action: got 'delta' for the arm suite"):
         arm.policy_fields(mw.recipe, 55)
+    # MetaWorld without the goal position: the first 36 numbers (hand, gripper, objects, now and a step before)
+    assert mw.policy_fields(mw.recipe.replace(obs="no_goal"), 39)["obs_indices"] == tuple(range(36))
+    with pytest.raises(ValueError, match=r"recipe obs: got 'no_goal' for the arm suite, expected one of all, absolute"):
+        arm.policy_fields(arm.recipe.replace(obs="no_goal"), 55)
+    with pytest.raises(ValueError, match=r"recipe obs: got 'absolute' for the MetaWorld suite, expected one of all, "
+                                         r"no_goal"):
+        mw.policy_fields(mw.recipe.replace(obs="absolute"), 39)
 
 
 def test_settings_are_validated_where_they_are_built():

@@ -36,14 +36,15 @@ def record_episode(env, expert, seed, settle_steps=0):
             "mode": int(getattr(expert, "mode", 0)), "seed": int(seed), "length": len(o)}
 
 
-def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0, max_tries=None):
+def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0, max_tries=None, mode=None):
     """Record expert episodes of `task` (an arm or a MetaWorld task) from env seeds seed, seed+1, ...
     and keep the successful ones; write them to `out` (.npz) if given. Returns a summary dict (the
     Demos under the key "demos", not part of the printed summary). `settle_steps`: see `record_episode`.
 
     How many tries: the arm tasks try exactly `episodes` seeds (an expert that never succeeds is a
     RuntimeError when `out` is given: nothing to write); MetaWorld's suite (`collect_until`) tries
-    until `episodes` episodes succeeded, at most `max_tries` (default 2 x episodes), else a ValueError."""
+    until `episodes` episodes succeeded, at most `max_tries` (default 2 x episodes), else a ValueError.
+    `mode`: the expert does every episode its way `mode` (Suite.make_expert), from the same env seeds."""
     suite, _ = resolve([task])
     for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -60,7 +61,7 @@ def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0, max
     while tried < max_tries and (len(kept) < episodes or not suite.collect_until):
         s = seed + tried
         tried += 1
-        ep = record_episode(env, suite.make_expert(task, seed=s), s, settle_steps)
+        ep = record_episode(env, suite.make_expert(task, seed=s, mode=mode), s, settle_steps)
         if ep["success"]:
             kept.append(ep)
         bar.update(1 if ep["success"] or not suite.collect_until else 0)
@@ -77,7 +78,7 @@ def collect(task, episodes, seed=0, out=None, progress=True, settle_steps=0, max
     demos = None
     if kept:
         meta = {"suite": suite.name, **suite.demo_metadata(), "control_dt": float(env.control_dt),
-                "max_steps": int(env.max_steps), "settle_steps": int(settle_steps),
+                "max_steps": int(env.max_steps), "settle_steps": int(settle_steps), "expert_mode": mode,
                 "collected": {k: summary[k] for k in ("task", "episodes_tried", "successes", "seed", "seconds")}}
         demos = Demos(obs=np.concatenate([e["obs"] for e in kept]), action=np.concatenate([e["action"] for e in kept]),
                       ee_pos=np.concatenate([e["ee_pos"] for e in kept]),

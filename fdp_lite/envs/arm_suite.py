@@ -87,8 +87,8 @@ class ArmSuite(Suite):
         space = self.check_action_space(action_space)
         return load("arm").make_env(self.check_task(task), seed=seed, action_space=space)
 
-    def make_expert(self, task, seed=None):
-        return load("experts").make_expert(self.check_task(task), seed=seed)
+    def make_expert(self, task, seed=None, mode=None):
+        return load("experts").make_expert(self.check_task(task), seed=seed, mode=mode)
 
     def policy_fields(self, recipe, obs_dim):
         r = self.check_recipe(recipe)
@@ -112,7 +112,7 @@ class ArmSuite(Suite):
 ARM = ArmSuite(
     name="arm", title="arm", tasks={name: spec.split for name, spec in TASKS.items()}, obs_dim=OBS_DIM,
     action_spaces=dict(ACTION_SPACES), recipe=RECIPE, recipe_reason=RECIPE_REASON,
-    recipe_actions=("joint_abs", "joint_rel", "ee_abs", "ee_rel"), budget=BUDGET, adapt_budget=ADAPT_BUDGET,
-    adaptation=ADAPTATION, retention=RETENTION, adapt_own=ADAPT_OWN,
+    recipe_actions=("joint_abs", "joint_rel", "ee_abs", "ee_rel"), recipe_obs=("all", "absolute"), budget=BUDGET,
+    adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION, retention=RETENTION, adapt_own=ADAPT_OWN,
     multitask="one policy for the 4 pretraining arm tasks, no task id",
     camera=((0.75, -0.85, 0.6), (0.0, 0.0, 0.0)))

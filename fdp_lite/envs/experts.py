@@ -52,11 +52,15 @@ def brick_yaw(quat):
 
 
 class Expert:
-    """A scripted expert for one task; `reset(env)` at each episode, then `act(env)` per step."""
+    """A scripted expert for one task; `reset(env)` at each episode, then `act(env)` per step.
+    `mode` fixes every episode's mode (0 or 1 on a multimodal task, 0 on stack); None draws it."""
 
-    def __init__(self, name, seed=None):
+    def __init__(self, name, seed=None, mode=None):
         self.name = check_task(name)
-        self.seed = seed
+        if mode is not None and mode not in ((0, 1) if self.name in MULTIMODAL else (0,)):
+            raise ValueError(f"mode: got {mode!r} for {self.name!r}, expected None or one of "
+                             f"{(0, 1) if self.name in MULTIMODAL else (0,)}")
+        self.seed, self.fixed_mode = seed, mode
         self._rng = np.random.default_rng(seed)
         self.mode = 0
         self.stages = []
@@ -69,6 +73,8 @@ class Expert:
         if env.name != self.name:
             raise ValueError(f"env: got task {env.name!r}, expected {self.name!r}")
         self.mode = int(self._rng.integers(2)) if self.name in MULTIMODAL else 0
+        if self.fixed_mode is not None:  # drawn all the same: the rest of the episode's draws stay as they were
+            self.mode = self.fixed_mode
         self._q_cmd = env.arm_qpos()
         self._q_goal = self._q_cmd.copy()
         self._grip = -1.0
@@ -190,6 +196,6 @@ class Expert:
         return np.r_[self._q_cmd, self._grip].astype(np.float64)
 
 
-def make_expert(name, seed=None):
-    """The scripted expert of task `name`; `seed` draws its per-episode modes."""
-    return Expert(name, seed=seed)
+def make_expert(name, seed=None, mode=None):
+    """The scripted expert of task `name`; `seed` draws its per-episode modes (`mode`: one for every episode)."""
+    return Expert(name, seed=seed, mode=mode)

@@ -42,6 +42,7 @@ EXPERTS = {"door-open": "SawyerDoorOpenV3Policy", "drawer-open": "SawyerDrawerOp
            "door-close": "SawyerDoorCloseV3Policy", "drawer-close": "SawyerDrawerCloseV3Policy",
            "disassemble": "SawyerDisassembleV3Policy", "window-open": "SawyerWindowOpenV3Policy"}
 OBS_DIM, ACTION_DIM = 39, 4
+GOAL = slice(36, 39)  # the goal position's entries (recipe obs "no_goal" leaves them out)
 VARIATIONS = 50  # the Task objects MetaWorld's MT1 makes per seed
 MAX_STEPS = 500  # MetaWorld v3's max_path_length for these tasks
 
@@ -220,15 +221,16 @@ class MetaWorldSuite(Suite):
         self.check_action_space(action_space)
         return MetaWorldEnv(task)
 
-    def make_expert(self, task, seed=None):
+    def make_expert(self, task, seed=None, mode=None):
+        if mode is not None:
+            raise ValueError(f"mode: got {mode!r}, expected None (MetaWorld's experts have one way of doing each task)")
         return MetaWorldExpert(task)
 
     def policy_fields(self, recipe, obs_dim):
         r = self.check_recipe(recipe)
-        if r.obs != "all":
-            raise ValueError(f"recipe obs: got {r.obs!r} for the MetaWorld suite, expected 'all'")
         return dict(prediction=r.prediction, action_space="delta", action_relative_to=(),
-                    binary_action_dims=(ACTION_DIM - 1,) if r.gripper == "binary" else (), obs_indices=())
+                    binary_action_dims=(ACTION_DIM - 1,) if r.gripper == "binary" else (),
+                    obs_indices=() if r.obs == "all" else tuple(range(GOAL.start)))
 
     def demo_metadata(self):
         return {"variations_per_seed_block": VARIATIONS}
@@ -238,6 +240,7 @@ METAWORLD = MetaWorldSuite(
     name="metaworld", title="MetaWorld",
     tasks={**dict.fromkeys(MULTITASK, "pretrain"), **dict.fromkeys(ADAPT, "adapt")},
     obs_dim=OBS_DIM, action_spaces={"delta": ACTION_DIM}, recipe=RECIPE, recipe_reason=RECIPE_REASON,
-    recipe_actions=("delta",), budget=BUDGET, adapt_budget=ADAPT_BUDGET, adaptation=ADAPTATION, retention=RETENTION,
+    recipe_actions=("delta",), recipe_obs=("all", "no_goal"), budget=BUDGET, adapt_budget=ADAPT_BUDGET,
+    adaptation=ADAPTATION, retention=RETENTION,
     adapt_own=ADAPT_OWN, multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
     camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True, videos=False)

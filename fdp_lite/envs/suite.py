@@ -35,6 +35,7 @@ class Suite:
     recipe: Recipe                  # the course's recipe on this suite
     recipe_reason: str              # why (where the study that chose it is)
     recipe_actions: tuple           # the Recipe.action values the suite's environments can execute
+    recipe_obs: tuple               # the Recipe.obs values the suite's observations have
     budget: dict                    # budget row -> demos, steps, batch, eval_episodes, val_points
     adapt_budget: dict              # budget row -> steps, batch, lr, val_points (adapting to new tasks)
     adaptation: dict                # budget -> demos per new task (tuple), episodes per new task, per old task
@@ -99,16 +100,19 @@ class Suite:
         raise NotImplementedError
 
     def check_recipe(self, recipe):
-        if recipe.action not in self.recipe_actions:
-            raise ValueError(f"recipe action: got {recipe.action!r} for the {self.title} suite, expected one of "
-                             f"{', '.join(self.recipe_actions)}")
+        for name, allowed in (("action", self.recipe_actions), ("obs", self.recipe_obs)):
+            if getattr(recipe, name) not in allowed:
+                raise ValueError(f"recipe {name}: got {getattr(recipe, name)!r} for the {self.title} suite, expected "
+                                 f"one of {', '.join(allowed)}")
         return recipe
 
     # -- environments -----------------------------------------------------------------------------
     def make_env(self, task, action_space=None, seed=None):
         raise NotImplementedError
 
-    def make_expert(self, task, seed=None):
+    def make_expert(self, task, seed=None, mode=None):
+        """The scripted expert of `task`; `seed` draws its per-episode choices, `mode` fixes the
+        way it does the task where it has several (None: drawn per episode)."""
         raise NotImplementedError
 
     def demo_metadata(self):

@@ -38,7 +38,7 @@ class TrainJob:
     scores: tuple = (("eval", None),)
 
     def demos(self):
-        return {(t, self.settings.demos, self.recipe.settle) for t in self.tasks}
+        return {(t, self.settings.demos, self.recipe.settle, self.settings.expert_mode) for t in self.tasks}
 
     def run(self):
         log = train_policy(list(self.tasks), self.kind, self.budget, self.seed, self.checkpoint, progress=False,
@@ -54,7 +54,8 @@ class TrainJob:
 
     def done(self):
         """Whether the checkpoint exists and was trained for exactly this job (kind, seed, recipe,
-        steps, batch, demos, tasks, budget, width, components, FDP's router, training mode); an unreadable file
+        steps, batch, demos and the expert's mode, tasks, budget, width, components, FDP's router, training
+        mode); an unreadable file
         is not."""
         if not Path(self.checkpoint).exists():
             return False
@@ -64,6 +65,7 @@ class TrainJob:
             return False
         e, s, c = policy.extra, self.settings, policy.config
         return (e.get("seed") == self.seed and e.get("steps") == s.steps and e.get("demos_per_task") == s.demos
+                and e.get("expert_mode") == s.expert_mode
                 and trained_batch(self.checkpoint, e) == s.batch
                 and {**RECIPE_BEFORE, **e.get("recipe", {})} == self.recipe.to_dict()
                 and e.get("tasks") == list(self.tasks) and e.get("budget") == self.budget
@@ -99,8 +101,8 @@ class AdaptJob:
     def demos(self):
         if not self.strategy:
             return set()
-        old = {(t, self.old_demos, self.settle) for t in self.old_tasks} if self.strategy in RETAINED else set()
-        return {(t, self.settings.demos, self.settle) for t in self.new_tasks} | old
+        old = {(t, self.old_demos, self.settle, None) for t in self.old_tasks} if self.strategy in RETAINED else set()
+        return {(t, self.settings.demos, self.settle, None) for t in self.new_tasks} | old
 
     def run(self):
         res = {"seed": self.seed, "pretrained_checkpoint": repo_relative(self.pretrained)}

@@ -27,11 +27,11 @@ EXECUTORS = ("local", "ray")
 
 
 def _collect(needed):
-    task, episodes, settle = needed
+    task, episodes, settle, mode = needed
     import torch
 
     torch.set_num_threads(1)
-    demo_paths([task], episodes, progress=False, settle=settle)
+    demo_paths([task], episodes, progress=False, settle=settle, mode=mode)
     return task, episodes
 
 
@@ -58,7 +58,9 @@ def run_jobs(jobs, on_result, jobs_at_once=2, progress=True, executor="local", a
         raise ValueError(f"executor: got {executor!r}, expected one of {', '.join(EXECUTORS)}")
     if not jobs:
         return
-    needed = sorted(set().union(*(job.demos() for job in jobs.values())))
+    # (task, episodes, settle, expert mode): None (every mode mixed) sorts first
+    needed = sorted(set().union(*(job.demos() for job in jobs.values())), key=lambda n: (*n[:3], -1 if n[3] is None
+                                                                                        else n[3]))
     missing = [n for n in needed if not demo_file(*n).exists()]
 
     def done(key, result, what="done"):
