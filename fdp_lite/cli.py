@@ -159,7 +159,10 @@ def build_parser():
     p = sub.add_parser("reproduce", help="reproduce one of the paper's experiments")
     p.add_argument("experiment", choices=EXPERIMENTS)
     p.add_argument("--budget", choices=BUDGETS, default=DEFAULT)
-    p.add_argument("--seeds", type=at_least(1), default=3)
+    p.add_argument("--seeds", type=at_least(1), default=None,
+                   help="training seeds (default the study's: 3; arm-regimes and metaworld-regimes 5)")
+    p.add_argument("--regimes", default=None, help="arm-regimes, metaworld-regimes: the regimes to run, comma-"
+                                                   "separated (default every one, in the declared order)")
     p.add_argument("--out", default=None, help="the results JSON (default, dashes as underscores: at the course "
                                                  "budget the committed data/results/<experiment>.json, at the "
                                                  "others build/results/<experiment>.json); a file there from "
@@ -423,9 +426,12 @@ def reproduce_command(args):
     torch.set_num_threads(args.threads)
     command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
     out = args.out or (RESULTS[args.experiment] if args.budget == "course" else None)  # None: build/results/
-    result = studies.reproduce(args.experiment, budget=args.budget, seeds=args.seeds, out=out,
-                               pretrained=args.pretrained, jobs_at_once=args.jobs, command=command,
-                               executor=args.executor, address=args.address, overwrite=args.overwrite)
+    options = {"seeds": args.seeds} if args.seeds is not None else {}
+    if args.regimes is not None:
+        options["regimes"] = [r.strip() for r in args.regimes.split(",")]
+    result = studies.reproduce(args.experiment, budget=args.budget, out=out, pretrained=args.pretrained,
+                               jobs_at_once=args.jobs, command=command, executor=args.executor,
+                               address=args.address, overwrite=args.overwrite, **options)
     for line in studies.study(args.experiment).lines(result):
         print(line)
     return 0

@@ -19,7 +19,7 @@ from fdp_lite import studies
 from fdp_lite.__main__ import main
 from fdp_lite.envs import suite
 from fdp_lite.paths import repo_relative
-from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe, runner, train_modes
+from fdp_lite.studies import adapt_tuning, adaptation, components, multitask, recipe, regimes, runner, train_modes
 from fdp_lite.studies.table import ResultsError, ResultsTable
 
 TIMINGS = {"train_seconds", "eval_seconds", "checkpoint", "train_seconds_mean", "train_seconds_max"}
@@ -266,6 +266,49 @@ def test_a_results_table_keeps_its_wall_time_and_places_checkpoints(tmp_path, mo
     assert elsewhere.checkpoint("a.pt", keep=True) == elsewhere.checkpoint("a.pt") == tmp_path / "mine" / "a.pt"
 
 
+def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path, monkeypatch):
+    """Each regime's change reaches its runs; rows are intervals across runs, FDP - DP and FDP - uniform
+    paired by seed; a resumed table runs nothing it has."""
+    def fake(jobs, on_result, *a, **k):  # each run's score: FDP 0.8, DP 0.6, uniform FDP 0.5, + 0.05 per seed
+        planned.update(jobs)
+        for key, job in jobs.items():
+            score = {"fdp": 0.8, "dp": 0.6, "fdp_uniform": 0.5}[key[1]] + 0.05 * key[2]
+            tasks = {t: {"successes": 1, "episodes": 2, "success_rate": 0.5} for t in job.tasks}
+            on_result(key, {"seed": key[2], "train_seconds": 1.0, "params": 7,
+                            "eval": {"tasks": tasks, "mean_success": score}})
+
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", fake)
+    out, names = tmp_path / "results" / "arm_regimes.json", ["10 demos", "250k parameters", "6 tasks", "one mode"]
+    table = regimes.reproduce("fast", 2, out, "arm", names, progress=False)
+    assert len(planned) == len(names) * len(regimes.KINDS) * 2
+    s = {(r, k): j.settings for (r, k, seed), j in planned.items()}
+    assert s[("10 demos", "fdp")].demos == 3 and s[("250k parameters", "dp")].width == 16  # FDP's width; DP matched
+    assert s[("one mode", "dp")].expert_mode == 0 and s[("6 tasks", "fdp_uniform")].router == "uniform"
+    assert {len(j.tasks) for (r, k, seed), j in planned.items() if r == "6 tasks"} == {6}
+    assert {j.kind for (r, k, seed), j in planned.items() if k == "fdp_uniform"} == {"fdp"}
+    assert str(planned[("one mode", "fdp", 0)].checkpoint).startswith(str(tmp_path / "checkpoints" / "arm_regimes"))
+    r = table["regimes"]["10 demos"]
+    assert r["rows"]["fdp"]["success"]["mean"] == pytest.approx(0.825) and r["rows"]["fdp"]["success"]["runs"] == 2
+    assert r["paired"]["fdp - dp"]["mean"] == pytest.approx(0.2) and r["paired"]["fdp - dp"]["std"] == pytest.approx(0)
+    assert r["paired"]["fdp - fdp_uniform"]["mean"] == pytest.approx(0.3)
+    assert table["metrics"] == regimes.METRICS and table["regimes_declared"]["one mode"] == {"expert_mode": 0}
+    planned.clear()
+    again = regimes.reproduce("fast", 2, out, "arm", names, progress=False)
+    assert not planned and again["regimes"] == table["regimes"]
+    # bad input: a regime that does not exist, one run (no interval across runs), a capacity out of reach
+    with pytest.raises(ValueError, match=r"regimes: got \['5 demos'\], expected regimes of the arm suite: base, "):
+        regimes.reproduce("fast", 2, out, "arm", ["5 demos"], progress=False)
+    with pytest.raises(ValueError, match=r"seeds: got 1, expected an integer >= 2 \(a run-level interval"):
+        regimes.reproduce("fast", 1, out, "arm", progress=False)
+    with pytest.raises(ValueError, match=r"params: got 100000, expected a parameter count FDP reaches within 10% "
+                                         r"\(the nearest is \d+ at width 8"):
+        regimes.width_for(suite("arm"), 100_000, suite("arm").recipe)
+    with pytest.raises(SystemExit):
+        main(["reproduce", "metaworld-regimes", "--budget", "fast", "--regimes", "6 tasks", "--out",
+              str(tmp_path / "mw.json")])
+
+
 @pytest.mark.parametrize("experiment", ["arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos"])
 def test_reproduce_rejects_bad_flags(experiment, capsys):
     with pytest.raises(SystemExit) as err:
@@ -510,5 +553,5 @@ def test_retention_tuning_plans_each_weight_on_validation_seeds(tmp_path, monkey
         (s, w) for s, weights in retention_tuning.RETENTIONS.items() for w in weights)
     assert {(j.strategy, j.eval_seed, j.old_demos, j.settings.demos) for j in planned.values()} == {
         (s, VAL_SEED, OLD_DEMOS, 10) for s in ("new_module_anchored", "new_module_gated")}
-    assert all(("stack", OLD_DEMOS, 8) in j.demos() for j in planned.values())  # the old tasks' observations
+    assert all(("stack", OLD_DEMOS, 8, None) in j.demos() for j in planned.values())  # the old tasks' observations
     assert table["old_data"] == {"demos_per_task": OLD_DEMOS, "reads": "observations"} and table["choice"] == {}

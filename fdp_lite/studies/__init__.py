@@ -22,6 +22,7 @@ EXPERIMENTS = {
     "arm-retention-tuning": ("retention_tuning", "arm"),
     "metaworld-retention-tuning": ("retention_tuning", "metaworld"),
     "arm-new-module-tuning": ("new_module_tuning", "arm"),
+    "arm-regimes": ("regimes", "arm"), "metaworld-regimes": ("regimes", "metaworld"),
 }
 # the committed table of each experiment (`reproduce`'s default --out)
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}

@@ -1,0 +1,189 @@
+"""`reproduce arm-regimes` / `metaworld-regimes`: where factorization pays. FDP against DP (matched
+parameters) and against FDP with its router frozen at 1/K (`fdp_uniform`: does the router do
+anything?) in regimes that move the multitask comparison off its ceiling, SEEDS training runs each.
+
+Declared here before the first result, with the metrics (METRICS), and every regime is reported:
+
+- REGIMES: a change to the suite's course multitask run (recipe, budget row, policy), one at a
+  time: fewer demonstrations per task, other parameter counts (FDP's width chosen to reach the
+  count, DP matched to that FDP), the arm's six tasks (the pairs that share a scene, cube-red /
+  cube-blue and place-low / place-high, trained together) instead of the four, the experts' first
+  mode only instead of both mixed, and MetaWorld without the goal position in the observation.
+- Every run: the suite's recipe and its course budget row but for the regime's change, scored on
+  EPISODES episodes per task from env seeds EVAL_SEED + 1000 * seed .. (never the validation seeds),
+  as `reproduce <suite>-multitask` scores its runs.
+- Resumable: an entry already in the table with this job's settings is kept, not re-run; seed 0's
+  checkpoints are committed beside the table, the others stay under build/.
+"""
+from ..envs import suite as get_suite
+from ..pipeline import EVAL_SEED, POLICY, policy_config
+from ..policies import make_policy, match_params
+from ..settings import split_change
+from ..stats import paired_difference, run_interval
+from .jobs import TrainJob
+from .table import ResultsTable, pooled, slug
+
+SEEDS = 5
+# the rows of each regime: a policy kind and the change its runs make (fdp_uniform: FDP's router at 1/K)
+KINDS = {"fdp": {}, "dp": {}, "fdp_uniform": {"router": "uniform"}}
+# regime -> its change of the suite's course run: recipe fields, TrainSettings fields, "params" (FDP's
+# parameter count, reached by its width), "tasks" ("all": every task of the suite, both splits)
+REGIMES = {
+    "arm": {
+        "base": {},  # 200 demonstrations per task, 4 tasks, about 1.2M parameters: at the ceiling
+        "10 demos": {"demos": 10},
+        "25 demos": {"demos": 25},
+        "250k parameters": {"params": 250_000},  # the floor is ~205k: see below
+        "400k parameters": {"params": 400_000},
+        "6 tasks": {"tasks": "all"},
+        "one mode": {"expert_mode": 0},
+    },
+    "metaworld": {
+        "10 demos": {"demos": 10},
+        "no goal, 5 demos": {"obs": "no_goal", "demos": 5},
+        "no goal, 10 demos": {"obs": "no_goal", "demos": 10},
+    },
+}
+# Capacity: FDP's K = 4 timestep embeddings alone hold 132k parameters, so at the narrowest width (8)
+# it has ~205k on the arm tasks; 250k is the smallest count the study runs (width ~16), then 400k and
+# the course policy's ~1.2M (width 128, the base regime)
+EPISODES = {"arm": 40, "metaworld": 100}
+METRICS = {
+    "success": "a run's mean success over the regime's tasks (each task's success rate on its episodes)",
+    "interval": "each row: the mean over its runs with a 95% t-interval across runs (fdp_lite.stats.run_interval)",
+    "paired": "fdp - dp and fdp - fdp_uniform, run by run on the same seed (its demonstrations and evaluation "
+              "episodes), with a 95% t-interval of the differences (fdp_lite.stats.paired_difference)",
+}
+PAIRS = (("fdp", "dp"), ("fdp", "fdp_uniform"))
+MATCH_TOLERANCE = 0.1  # a parameter count FDP's width cannot reach within 10% is refused
+FAST = dict(demos={10: 3, 25: 4, 5: 3}, episodes=2)
+
+
+def check_regimes(suite, regimes=None):
+    """The regime names to run (default every one of the suite's, in declared order); a ValueError
+    naming the suite's regimes for one it does not have."""
+    declared = REGIMES[suite.name]
+    if regimes is None:
+        return list(declared)
+    unknown = [r for r in regimes if r not in declared]
+    if unknown:
+        raise ValueError(f"regimes: got {unknown}, expected regimes of the {suite.title} suite: {', '.join(declared)}")
+    return list(regimes)
+
+
+def check_seeds(seeds):
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 2:
+        raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 2 (a run-level interval needs two runs "
+                         f"or more)")
+    return seeds
+
+
+def width_for(suite, params, recipe):
+    """FDP's component width that gives it `params` parameters on the suite's data under `recipe`
+    (POLICY otherwise); a ValueError when no width reaches it within MATCH_TOLERANCE."""
+    space = suite.policy_fields(recipe, suite.obs_dim)["action_space"]
+    sizes = dict(obs_dim=suite.obs_dim, action_dim=suite.action_spaces[space])
+    cfg = match_params("fdp", policy_config("fdp", sizes, suite, recipe), params, multiple=2)
+    got = make_policy("fdp", cfg).num_params()
+    if abs(got - params) > MATCH_TOLERANCE * params:
+        raise ValueError(f"params: got {params}, expected a parameter count FDP reaches within "
+                         f"{MATCH_TOLERANCE:.0%} (the nearest is {got} at width {cfg.width}, "
+                         f"{POLICY['num_components']} components)")
+    return cfg.width
+
+
+def plan(suite, budget, regime):
+    """(tasks, recipe, settings) of a regime's runs for kind "fdp" (`KINDS` adds each kind's own change)."""
+    change = dict(REGIMES[suite.name][regime])
+    fast = budget == "fast"
+    tasks = tuple(suite.task_names() if change.pop("tasks", None) == "all" else suite.task_names("pretrain"))
+    params = change.pop("params", None)
+    if fast and "demos" in change:
+        change["demos"] = FAST["demos"][change["demos"]]
+    recipe_change, settings_change = split_change(change)
+    recipe = suite.recipe.replace(**recipe_change)
+    if params is not None:
+        settings_change["width"] = width_for(suite, params, recipe)
+    return tasks, recipe, suite.train_settings(budget, **settings_change)
+
+
+def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None, jobs_at_once=2, progress=True,
+              command=None, executor="local", address=None, overwrite=False):
+    suite = get_suite(suite)
+    names, seeds = check_regimes(suite, regimes), check_seeds(seeds)
+    experiment = f"{suite.name}-regimes"
+    table = ResultsTable(out, experiment, budget, overwrite)
+    episodes = FAST["episodes"] if budget == "fast" else EPISODES[suite.name]
+    data = table.header(
+        experiment=f"{experiment}: FDP against DP and uniform-router FDP where the multitask comparison is off its "
+                   "ceiling",
+        command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --seeds {seeds} --out "
+                           f"{table.path}",
+        budget_settings=suite.budget[budget], policy_settings=POLICY, recipe=suite.recipe.to_dict(),
+        regimes_declared={r: REGIMES[suite.name][r] for r in names}, kinds=KINDS, metrics=METRICS,
+        eval_seeds=f"env seeds {EVAL_SEED} + 1000 * seed .. + {episodes - 1} per task", seeds_requested=seeds,
+        regimes={})
+    old = table.old.get("regimes", {})
+    jobs = {}
+    for regime in names:
+        tasks, recipe, settings = plan(suite, budget, regime)
+        r = data["regimes"][regime] = {"tasks": list(tasks), "recipe": recipe.to_dict(),
+                                       "settings": settings.to_dict(), "rows": {}}
+        for kind, own in KINDS.items():
+            s = settings.replace(**own)
+            row = r["rows"][kind] = {"per_seed": []}
+            base = "fdp" if kind.startswith("fdp") else kind
+            for seed in range(seeds):
+                job = TrainJob(base, tasks, seed, budget, table.checkpoint(f"{slug(regime)}_{kind}_s{seed}.pt",
+                                                                           keep=seed == 0),
+                               recipe, s, EVAL_SEED + 1000 * seed, episodes)
+                kept = [e for e in old.get(regime, {}).get("rows", {}).get(kind, {}).get("per_seed", [])
+                        if e["seed"] == seed and e.get("settings") == s.to_dict()
+                        and e.get("recipe") == recipe.to_dict() and e.get("trained_on") == list(tasks)]
+                if kept:
+                    row["per_seed"].append(kept[0])
+                else:
+                    jobs[(regime, kind, seed)] = job
+    if progress:
+        kept = sum(len(row["per_seed"]) for r in data["regimes"].values() for row in r["rows"].values())
+        print(f"{experiment}: {len(jobs)} runs to go ({kept} kept from {table.path})", flush=True)
+
+    def record(key, res):
+        regime, kind, seed = key
+        job = jobs[key]
+        res.update(res.pop("eval"))
+        res.update(settings=job.settings.to_dict(), recipe=job.recipe.to_dict(), trained_on=list(job.tasks))
+        row = data["regimes"][regime]["rows"][kind]
+        row["per_seed"] = sorted([e for e in row["per_seed"] if e["seed"] != seed] + [res], key=lambda e: e["seed"])
+
+    return table.run(jobs, record, summarize, jobs_at_once, progress, executor, address)
+
+
+def summarize(data):
+    """Each row's interval across runs and pooled per-task rates; each regime's PAIRS, run by run."""
+    for r in data["regimes"].values():
+        for row in r["rows"].values():
+            if row["per_seed"]:
+                row["success"] = run_interval([e["mean_success"] for e in row["per_seed"]])
+                row["tasks"] = pooled([e["tasks"] for e in row["per_seed"]])
+                row["params"] = row["per_seed"][0]["params"]
+                row["train_seconds_max"] = max(e["train_seconds"] for e in row["per_seed"])
+        r["paired"] = {}
+        for a, b in PAIRS:
+            ra, rb = ({e["seed"]: e["mean_success"] for e in r["rows"][k]["per_seed"]} for k in (a, b))
+            both = sorted(set(ra) & set(rb))
+            if len(both) >= 2:
+                r["paired"][f"{a} - {b}"] = paired_difference([ra[s] for s in both], [rb[s] for s in both])
+
+
+def lines(data):
+    out = []
+    for regime, r in data["regimes"].items():
+        for kind, row in r["rows"].items():
+            if row["per_seed"]:
+                s = row["success"]
+                ci = f"[{s['low']:.3f}, {s['high']:.3f}]" if s["low"] is not None else "(one run)"
+                out.append(f"{regime:20s} {kind:12s} {s['mean']:.3f} {ci}  runs {s['runs']}  params {row['params']}")
+        for name, d in r.get("paired", {}).items():
+            out.append(f"{regime:20s} {name:12s} {d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]")
+    return out
