@@ -309,6 +309,28 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
               str(tmp_path / "mw.json")])
 
 
+def test_the_goal_check_tells_a_needed_entry_from_one_that_is_not(tmp_path, monkeypatch):
+    """The regressor's held-out R² drops when an entry the action depends on is left out, not otherwise;
+    the study marks a task determined when the drop is at most DROP."""
+    import torch
+
+    from fdp_lite.studies import goal_check, jobs
+
+    x = torch.randn(3000, 3, generator=torch.Generator().manual_seed(0))
+    y = torch.stack([x[:, 0] + x[:, 1], x[:, 0]], 1)
+    assert jobs._fit_r2(x, y, 2500, 300, 0) > 0.9 > 0.7 > jobs._fit_r2(x[:, [0, 2]], y, 2500, 300, 0)
+    assert jobs._fit_r2(x[:, [0, 1]], y, 2500, 300, 0) > 0.9  # x2 is not needed
+
+    def fake(planned, on_result, *a, **k):
+        for task, job in planned.items():
+            assert job.drop == (36, 37, 38) and job.episodes == goal_check.FAST["demos"]
+            on_result(task, {"task": task, "r2_all": 0.9, "r2_without": 0.5 if task == "hammer" else 0.85})
+
+    monkeypatch.setattr(runner, "run_jobs", fake)
+    table = goal_check.reproduce("fast", tmp_path / "results" / "goal.json", progress=False)
+    assert table["not_determined"] == ["hammer"] and len(table["determined"]) == 5
+
+
 @pytest.mark.parametrize("experiment", ["arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos"])
 def test_reproduce_rejects_bad_flags(experiment, capsys):
     with pytest.raises(SystemExit) as err:

@@ -154,6 +154,60 @@ class AloneJob:
         return {"checkpoint": repo_relative(self.checkpoint), "episodes": self.episodes, "rows": out}
 
 
+@dataclass(frozen=True)
+class RegressJob:
+    """How well the expert's action is predicted from the state, with and without some entries:
+    an MLP regressor (one step's observation -> its action, no history) fitted on the first demonstrations
+    of `task` and scored on its last `held_out` ones, once on every entry of the observation and once
+    without `drop` (the entries' indices), each as R² = 1 - MSE / variance of the held-out actions."""
+    task: str
+    episodes: int  # demonstrations of the task (the last `held_out` of them scored)
+    drop: tuple
+    held_out: int = 5
+    steps: int = 3000
+    seed: int = 0
+    settle: int = 0
+
+    def demos(self):
+        return {(self.task, self.episodes, self.settle, None)}
+
+    def run(self):
+        from ..data import load_demos
+        from ..pipeline import demo_paths
+
+        d = load_demos(demo_paths([self.task], self.episodes, progress=False, settle=self.settle)[0])
+        cut = d.episode_starts[d.n_episodes - self.held_out]
+        obs, act = torch.as_tensor(d.obs), torch.as_tensor(d.action)
+        keep = [i for i in range(obs.shape[1]) if i not in set(self.drop)]
+        res = {"task": self.task, "train_steps": int(cut), "held_out_steps": int(len(obs) - cut),
+               "held_out_episodes": self.held_out}
+        for name, cols in (("all", list(range(obs.shape[1]))), ("without", keep)):
+            res[f"r2_{name}"] = round(_fit_r2(obs[:, cols], act, cut, self.steps, self.seed), 4)
+        return res
+
+
+def _fit_r2(x, y, cut, steps, seed):
+    """Held-out R² (rows cut..) of a 2-layer MLP fitted on rows ..cut, inputs and targets standardised
+    on the fitted rows."""
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    mx, sx = x[:cut].mean(0), x[:cut].std(0) + 1e-6
+    my, sy = y[:cut].mean(0), y[:cut].std(0) + 1e-6
+    xs, ys = (x - mx) / sx, (y - my) / sy
+    net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 256), torch.nn.Mish(), torch.nn.Linear(256, 256),
+                              torch.nn.Mish(), torch.nn.Linear(256, y.shape[1]))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    for _ in range(steps):
+        rows = torch.randint(0, cut, (256,), generator=g)
+        loss = torch.mean((net(xs[rows]) - ys[rows]) ** 2)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        pred = net(xs[cut:]) * sy + my
+    return float(1 - torch.mean((pred - y[cut:]) ** 2) / torch.mean((y[cut:] - y[cut:].mean(0)) ** 2))
+
+
 def run_job(job):
     """A job in a worker process (or, for a single job, this one): one torch thread, as the studies'
     tables record (`threads_per_job`)."""
