@@ -27,7 +27,8 @@ SEEDS = 5
 # the rows of each regime: a policy kind and the change its runs make (fdp_uniform: FDP's router at 1/K)
 KINDS = {"fdp": {}, "dp": {}, "fdp_uniform": {"router": "uniform"}}
 # regime -> its change of the suite's course run: recipe fields, TrainSettings fields, "params" (FDP's
-# parameter count, reached by its width), "tasks" ("all": every task of the suite, both splits)
+# parameter count, reached by its width), "tasks" ("all": every task of the suite, both splits; or the
+# task names; default the pretraining tasks)
 REGIMES = {
     "arm": {
         "base": {},  # 200 demonstrations per task, 4 tasks, about 1.2M parameters: at the ceiling
@@ -96,7 +97,9 @@ def plan(suite, budget, regime):
     """(tasks, recipe, settings) of a regime's runs for kind "fdp" (`KINDS` adds each kind's own change)."""
     change = dict(REGIMES[suite.name][regime])
     fast = budget == "fast"
-    tasks = tuple(suite.task_names() if change.pop("tasks", None) == "all" else suite.task_names("pretrain"))
+    tasks = change.pop("tasks", None)
+    tasks = tuple(suite.task_names() if tasks == "all" else [suite.check_task(t) for t in tasks] if tasks
+                  else suite.task_names("pretrain"))
     params = change.pop("params", None)
     if fast and "demos" in change:
         change["demos"] = FAST["demos"][change["demos"]]
