@@ -76,6 +76,8 @@ def grade(path, budget="fast", out_dir=None, inline_plots=False, env=None, check
     if not path.is_file():
         raise FileNotFoundError(f"notebook: got {str(path)!r}, expected an existing .ipynb file")
     expected = for_notebook(notebook_number(path))
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         results = Path(tmp) / "results.jsonl"
         # the graded run writes its outputs (plots, pages, checkpoints) into the temporary folder:

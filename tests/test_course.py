@@ -63,6 +63,15 @@ def test_grade_reports_a_dead_kernel_as_a_failed_run(tmp_path, build, capsys):
     assert f"the notebook failed at {DIED}" in capsys.readouterr().out
 
 
+def test_grade_writes_the_executed_notebook_into_a_folder_it_makes(tmp_path, build):
+    from fdp_lite.grade import grade
+
+    _write(tmp_path, "99_fine.ipynb", ["print('ran')"])
+    grade(tmp_path / "99_fine.ipynb", out_dir=tmp_path / "not" / "yet")
+    executed = nbformat.read(tmp_path / "not" / "yet" / "99_fine.ipynb", as_version=4)
+    assert executed.cells[0].outputs[0]["text"] == "ran\n"
+
+
 def test_install_jupyter_settings_merges_into_the_users_files_and_twice_is_once(tmp_path):
     lab, server = tmp_path / LAB, tmp_path / SERVER
     lab.parent.mkdir(parents=True)
