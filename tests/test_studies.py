@@ -296,6 +296,18 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
     planned.clear()
     again = regimes.reproduce("fast", 2, out, "arm", names, progress=False)
     assert not planned and again["regimes"] == table["regimes"]
+    # the base regime keeps the multitask table's FDP and DP runs where they are its runs
+    arm = suite("arm")
+    runs = {k: {"per_seed": [{"seed": s, "mean_success": 0.9, "tasks": {}, "params": 7, "train_seconds": 1.0}
+                             for s in range(2)]} for k in ("fdp", "dp")}
+    mt = tmp_path / "mt.json"
+    mt.write_text(json.dumps({"experiment_id": "arm-multitask", "budget": "fast", "budget_settings": arm.budget["fast"],
+                              "policy_settings": regimes.POLICY, "recipe": arm.recipe.to_dict(),
+                              "tasks": arm.task_names("pretrain"), "policies": runs}))
+    base = regimes.reproduce("fast", 2, tmp_path / "results" / "base.json", "arm", ["base"], pretrained=mt,
+                             progress=False)
+    assert {(k, seed) for r, k, seed in planned} == {("fdp_uniform", 0), ("fdp_uniform", 1)}
+    assert base["regimes"]["base"]["rows"]["dp"]["per_seed"][1]["from"] == repo_relative(mt)
     # bad input: a regime that does not exist, one run (no interval across runs), a capacity out of reach
     with pytest.raises(ValueError, match=r"regimes: got \['5 demos'\], expected regimes of the arm suite: base, "):
         regimes.reproduce("fast", 2, out, "arm", ["5 demos"], progress=False)

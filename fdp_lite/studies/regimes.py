@@ -15,13 +15,16 @@ Declared here before the first result, with the metrics (METRICS), and every reg
 - Resumable: an entry already in the table with this job's settings is kept, not re-run; seed 0's
   checkpoints are committed beside the table, the others stay under build/.
 """
+from pathlib import Path
+
 from ..envs import suite as get_suite
+from ..paths import REPO, repo_relative
 from ..pipeline import EVAL_SEED, POLICY, policy_config
 from ..policies import make_policy, match_params
 from ..settings import split_change
 from ..stats import paired_difference, run_interval
 from .jobs import TrainJob
-from .table import ResultsTable, pooled, slug
+from .table import ResultsTable, matching_table, pooled, slug
 
 SEEDS = 5
 # the rows of each regime: a policy kind and the change its runs make (fdp_uniform: FDP's router at 1/K)
@@ -110,8 +113,23 @@ def plan(suite, budget, regime):
     return tasks, recipe, suite.train_settings(budget, **settings_change)
 
 
-def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None, jobs_at_once=2, progress=True,
-              command=None, executor="local", address=None, overwrite=False):
+def multitask_runs(path, experiment, budget, suite, tasks, recipe, settings, episodes):
+    """{(kind, seed): entry} of the suite's multitask table that are the runs a regime with no change
+    would make (same budget row, policy, recipe, tasks and evaluation episodes): the base regime's FDP
+    and DP runs, kept, not trained again."""
+    mt = matching_table(path, experiment, budget)
+    same = (mt.get("budget_settings") == suite.budget[budget] and mt.get("policy_settings") == POLICY
+            and mt.get("recipe") == recipe.to_dict() and mt.get("tasks") == list(tasks)
+            and settings == suite.train_settings(budget) and suite.eval_episodes(budget) == episodes)
+    return {(kind, e["seed"]): {**e, "settings": settings.to_dict(), "recipe": recipe.to_dict(),
+                                "trained_on": list(tasks), "from": repo_relative(path)}
+            for kind in ("fdp", "dp") for e in mt.get("policies", {}).get(kind, {}).get("per_seed", [])} if same else {}
+
+
+def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None, pretrained=None, jobs_at_once=2,
+              progress=True, command=None, executor="local", address=None, overwrite=False):
+    """`pretrained`: the suite's multitask table (default data/results/<suite>_multitask.json), whose
+    FDP and DP runs the base regime keeps (`multitask_runs`)."""
     suite = get_suite(suite)
     names, seeds = check_regimes(suite, regimes), check_seeds(seeds)
     experiment = f"{suite.name}-regimes"
@@ -128,8 +146,11 @@ def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None,
         regimes={})
     old = table.old.get("regimes", {})
     jobs = {}
+    multitask = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
     for regime in names:
         tasks, recipe, settings = plan(suite, budget, regime)
+        reused = multitask_runs(multitask, f"{suite.name}-multitask", budget, suite, tasks, recipe, settings,
+                                episodes) if not REGIMES[suite.name][regime] else {}
         r = data["regimes"][regime] = {"tasks": list(tasks), "recipe": recipe.to_dict(),
                                        "settings": settings.to_dict(), "rows": {}}
         for kind, own in KINDS.items():
@@ -143,8 +164,8 @@ def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None,
                 kept = [e for e in old.get(regime, {}).get("rows", {}).get(kind, {}).get("per_seed", [])
                         if e["seed"] == seed and e.get("settings") == s.to_dict()
                         and e.get("recipe") == recipe.to_dict() and e.get("trained_on") == list(tasks)]
-                if kept:
-                    row["per_seed"].append(kept[0])
+                if kept or (kind, seed) in reused:
+                    row["per_seed"].append(kept[0] if kept else reused[(kind, seed)])
                 else:
                     jobs[(regime, kind, seed)] = job
     if progress:
