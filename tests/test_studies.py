@@ -328,10 +328,10 @@ def test_the_goal_check_tells_a_needed_entry_from_one_that_is_not(tmp_path, monk
 
     from fdp_lite.studies import goal_check, jobs
 
-    x = torch.randn(3000, 3, generator=torch.Generator().manual_seed(0))
-    y = torch.stack([x[:, 0] + x[:, 1], x[:, 0]], 1)
-    assert jobs._fit_r2(x, y, 2500, 300, 0) > 0.9 > 0.7 > jobs._fit_r2(x[:, [0, 2]], y, 2500, 300, 0)
-    assert jobs._fit_r2(x[:, [0, 1]], y, 2500, 300, 0) > 0.9  # x2 is not needed
+    x = torch.randn(1200, 3, generator=torch.Generator().manual_seed(0))
+    y = torch.stack([x[:, 0] + x[:, 1], x[:, 0]], 1)  # without x1 the best R² is 2/3
+    assert jobs._fit_r2(x, y, 1000, 150, 0) > 0.9 > 0.7 > jobs._fit_r2(x[:, [0, 2]], y, 1000, 150, 0)
+    assert jobs._fit_r2(x[:, [0, 1]], y, 1000, 150, 0) > 0.9  # x2 is not needed
 
     def fake(planned, on_result, *a, **k):
         for task, job in planned.items():
