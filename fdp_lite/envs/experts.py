@@ -57,9 +57,9 @@ class Expert:
 
     def __init__(self, name, seed=None, mode=None):
         self.name = check_task(name)
-        if mode is not None and mode not in ((0, 1) if self.name in MULTIMODAL else (0,)):
-            raise ValueError(f"mode: got {mode!r} for {self.name!r}, expected None or one of "
-                             f"{(0, 1) if self.name in MULTIMODAL else (0,)}")
+        modes = (0, 1) if self.name in MULTIMODAL else (0,)
+        if mode is not None and mode not in modes:
+            raise ValueError(f"mode: got {mode!r} for {self.name!r}, expected None or one of {modes}")
         self.seed, self.fixed_mode = seed, mode
         self._rng = np.random.default_rng(seed)
         self.mode = 0

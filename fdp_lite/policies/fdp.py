@@ -14,6 +14,8 @@ from torch import nn
 from ..policies.config import ROUTER_MODES
 from .base import Policy
 
+SUMS_TO_ONE = ("softmax", "uniform")  # router modes whose weights sum to 1
+
 
 class Router(nn.Module):
     """Linear(in → hidden) → Mish → Linear(hidden → K); logits / (softplus(T) + 0.01) if learned.
@@ -54,7 +56,7 @@ class Router(nn.Module):
             mask = torch.as_tensor(mask, dtype=torch.bool, device=z.device)
             if mask.shape != (k,) or not mask.any():
                 raise ValueError(f"mask: got {tuple(mask.tolist())}, expected K={k} booleans with at least one True")
-        if self.mode in ("softmax", "uniform"):
+        if self.mode in SUMS_TO_ONE:
             return torch.softmax(z if mask is None else z.masked_fill(~mask, float("-inf")), dim=-1)
         w = z if self.mode == "raw" else z - z.mean(-1, keepdim=True) + 1.0 / k
         return w if mask is None else w * mask
@@ -164,9 +166,8 @@ class FactorizedDiffusionPolicy(Policy):
 
         def composed(x, t):
             y = compose(w, self.component_outputs(x, t, cond))
-            # softmax and uniform weights sum to 1: skip the (1 − Σ w) term, which would only add rounding error
-            if self.config.prediction == "sample" and not (weights is None and self.router.mode in ("softmax",
-                                                                                                     "uniform")):
+            # the router's weights sum to 1: skip the (1 − Σ w) term, which would only add rounding error
+            if self.config.prediction == "sample" and not (weights is None and self.router.mode in SUMS_TO_ONE):
                 rest = (1 - w.sum(-1)).view(-1, *([1] * (x.dim() - 1)))
                 y = y + rest * x / self.schedule.alpha_bar_like(t, x).sqrt()
             return y

@@ -10,10 +10,11 @@ import torch
 
 from ..adapt import RETAINED
 from ..checkpoint import load_checkpoint
+from ..data import load_demos
 from ..envs import resolve
 from ..evaluate import evaluate
 from ..paths import repo_relative
-from ..pipeline import OLD_DEMOS, adapt_policy, evaluate_tasks, train_policy, trained_batch
+from ..pipeline import OLD_DEMOS, adapt_policy, demo_paths, evaluate_tasks, train_policy, trained_batch
 from ..settings import Recipe, TrainSettings
 from ..train import resolve_mode
 
@@ -54,9 +55,8 @@ class TrainJob:
 
     def done(self):
         """Whether the checkpoint exists and was trained for exactly this job (kind, seed, recipe,
-        steps, batch, demos and the expert's mode, tasks, budget, width, components, FDP's router, training
-        mode); an unreadable file
-        is not."""
+        steps, batch, demos and the expert's mode, tasks, budget, width, components, FDP's router,
+        training mode); an unreadable file is not."""
         if not Path(self.checkpoint).exists():
             return False
         try:
@@ -172,9 +172,6 @@ class RegressJob:
         return {(self.task, self.episodes, self.settle, None)}
 
     def run(self):
-        from ..data import load_demos
-        from ..pipeline import demo_paths
-
         d = load_demos(demo_paths([self.task], self.episodes, progress=False, settle=self.settle)[0])
         cut = d.episode_starts[d.n_episodes - self.held_out]
         obs, act = torch.as_tensor(d.obs), torch.as_tensor(d.action)
