@@ -52,23 +52,24 @@ POLICY = dict(net="mlp", width=128, depth=3, num_components=4, sampler="ddim", n
 EVAL_SEED = 100_000  # evaluation episodes use env seeds from here on (demos use 0 .. demos-1)
 VAL_SEED = 50_000    # validation-seed episodes (choosing settings) use env seeds from here on
 VAL_FRACTION = 0.1
-DEMOS_VERSION = 2    # cached demonstration files are named by it (v2: the 55-dim observation, ee actions)
 # the log keys a trained checkpoint keeps as its `extra` (what `studies` checks a checkpoint against)
 TRAIN_EXTRA = ("suite", "tasks", "budget", "seed", "train_seconds", "steps", "batch", "recipe", "demos_per_task",
-               "expert_mode", "train_mode")
+               "expert_mode", "train_mode", "demos_version")
 OLD_DEMOS = 25     # old-task demonstrations per task a retention strategy reads (fdp_lite.adapt.READS)
 RETENTION = 1.0    # λ of the retention term (fdp_lite.adapt.Anchored, Gated, Rehearsed)
 # which component an FDP new module copies (adapt_policy's `copy`); "all": every one (new_module_gated only)
 COPIES = ("most_used", "least_used", "all")
 ADAPT_EXTRA = ("suite", "tasks", "pretrain_tasks", "adapted_from", "strategy", "budget", "seed", "train_seconds",
                "steps", "batch", "lr", "recipe", "demos_per_task", "trainable_params", "copied_component",
-               "train_mode", "old_data", "copy", "new_width")
+               "train_mode", "old_data", "copy", "new_width", "demos_version")
 
 
 def demo_file(task, episodes, settle=0, mode=None):
-    """The cached demonstration file of `task` under build/demos/ (`mode`: the expert's one way, see collect)."""
+    """The cached demonstration file of `task` under build/demos/ (`mode`: the expert's one way, see collect),
+    named by its suite's `demos_version`."""
+    version = resolve([task])[0].demos_version
     return build_dir("demos") / (f"{task}_{episodes}{f'_settle{settle}' if settle else ''}"
-                                 f"{f'_mode{mode}' if mode is not None else ''}_v{DEMOS_VERSION}.npz")
+                                 f"{f'_mode{mode}' if mode is not None else ''}_v{version}.npz")
 
 
 def demo_paths(tasks, episodes, demos_dir=None, progress=True, settle=0, mode=None):
@@ -166,7 +167,7 @@ def train_policy(tasks, kind, budget="course", seed=0, out=None, demos_dir=None,
     fit_normalizer(policy, data)
     log = {"suite": suite.name, "tasks": names, "policy": kind, "budget": budget, "seed": seed,
            "params": policy.num_params(), "recipe": recipe.to_dict(), "demos_per_task": s.demos,
-           "expert_mode": s.expert_mode,
+           "expert_mode": s.expert_mode, "demos_version": suite.demos_version,
            "config": policy.config.to_dict(), "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
            "steps": s.steps, "batch": s.batch, "lr": s.lr, "val_mse": []}
@@ -300,7 +301,8 @@ def adapt_policy(checkpoint, strategy, tasks=None, budget="course", seed=0, out=
            "copy": "random" if strategy == "new_module_paper" else copy if new_module else None, "seed": seed,
            "params": policy.num_params(),
            "trainable_params": sum(p.numel() for p in params), "recipe": policy.extra.get("recipe"),
-           "demos_per_task": s.demos, "config": c.to_dict(), "train_episodes": train_demos.n_episodes,
+           "demos_per_task": s.demos, "demos_version": suite.demos_version, "config": c.to_dict(),
+           "train_episodes": train_demos.n_episodes,
            "val_episodes": val_demos.n_episodes if val_demos is not None else 0, "train_windows": len(data),
            "steps": s.steps, "batch": s.batch, "lr": s.lr, "old_data": old_data, "val_mse": []}
     return _fit_and_save(policy.train(), data, val_demos, s, log, out, seed, progress, f"adapt {strategy}", True,

@@ -9,6 +9,7 @@ import torch
 
 from fdp_lite import data
 from fdp_lite.__main__ import main
+from fdp_lite.envs import suite
 from fdp_lite.normalizer import Normalizer, fit_normalizer
 from fdp_lite.policies import PolicyConfig, make_policy
 
@@ -218,7 +219,7 @@ def test_collect_with_the_experts_mode_fixed_keeps_the_seeds_and_names_its_file(
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path))
     path = pipeline.demo_paths(["reach"], 4, progress=False, mode=1)[0]
     one = data.load_demos(path)
-    assert path.name == f"reach_4_mode1_v{pipeline.DEMOS_VERSION}.npz" and one.metadata["expert_mode"] == 1
+    assert path.name == f"reach_4_mode1_v{suite('arm').demos_version}.npz" and one.metadata["expert_mode"] == 1
     assert set(one.modes.tolist()) == {1} and set(mixed.modes.tolist()) == {0, 1}  # the same env seeds
     assert one.seeds.tolist() == mixed.seeds.tolist()
     with pytest.raises(ValueError, match=r"mode: got 1 with demos_dir='.*', expected None"):

@@ -17,6 +17,22 @@ def test_metaworlds_experts_have_no_modes_to_fix():
         mw.METAWORLD.make_expert("door-open", mode=0)
 
 
+def test_a_demonstration_records_the_observations_a_policy_sees_on_the_door_tasks():
+    """MetaWorld's door-close policy shifts the handle position inside the observation it is given:
+    the recorded observations are the environment's own (replaying the actions gives them again), and
+    the environment's observation is left as it was."""
+    demos = collect("door-close", 1, seed=0, progress=False)["demos"]
+    env, expert = mw.MetaWorldEnv("door-close"), mw.METAWORLD.make_expert("door-close")
+    seen = [env.reset(seed=0).copy()]
+    before = env.observation()
+    expert.act(env)
+    assert np.array_equal(env.obs, before)
+    for action in demos.action[:-1]:
+        seen.append(env.step(action)[0].copy())
+    assert np.array_equal(demos.obs, np.stack(seen))
+    assert mw.METAWORLD.demos_version == 3
+
+
 def test_a_seed_is_one_episode_and_seed_blocks_are_other_variations():
     env = mw.MetaWorldEnv("drawer-open")
     a, b = env.reset(seed=3), env.reset(seed=3)

@@ -68,6 +68,10 @@ def test_train_with_fdps_router_frozen_at_uniform(demos_dir, tmp_path):
                                        settings.replace(router=None), VAL_SEED, 1).done()  # a learned router's job
     assert not TrainJob("fdp", ("reach",), 0, "fast", tmp_path / "u.pt", arm.recipe, settings.replace(expert_mode=0),
                         VAL_SEED, 1).done()  # trained on every mode's demonstrations, not on mode 0's
+    assert policy.extra["demos_version"] == arm.demos_version
+    save_checkpoint(tmp_path / "old.pt", policy, extra={**policy.extra, "demos_version": arm.demos_version - 1})
+    assert not TrainJob("fdp", ("reach",), 0, "fast", tmp_path / "old.pt", arm.recipe, settings, VAL_SEED,
+                        1).done()  # trained on the demonstrations of an older version
     with pytest.raises(ValueError, match=r"mode: got 0 with demos_dir="):
         train_policy("reach", "fdp", "fast", demos_dir=demos_dir, progress=False,
                      settings=settings.replace(expert_mode=0))

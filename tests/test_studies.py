@@ -138,8 +138,8 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     pretrained.parent.mkdir()
     ckpt = tmp_path / "ck.pt"
     ckpt.write_bytes(b"")
-    rows = {k: {"per_seed": [{"seed": s, "checkpoint": str(ckpt)} for s in range(2)]} for k in ("dp", "sdp", "mode",
-                                                                                              "fdp")}
+    rows = {k: {"per_seed": [{"seed": s, "checkpoint": str(ckpt), "demos_version": 3} for s in range(2)]}
+            for k in ("dp", "sdp", "mode", "fdp")}
     pretrained.write_text(json.dumps({"experiment_id": "metaworld-multitask", "policies": rows}))
     planned = {}
     monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
@@ -156,8 +156,9 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     # a table holding seed 0's first runs of two rows: those are kept, their second runs still planned
     scores = {"tasks": {t: {"successes": 1, "episodes": 2, "success_rate": 0.5} for t in ("door-close", "x")}}
     entry = {"seed": 0, "pretrained_checkpoint": repo_relative(ckpt), "steps": 1000, "batch": 128, "lr": 1e-3,
-             "new": scores, "old": scores}
+             "new": scores, "old": scores, "demos_version": 3}
     kept = {"fdp/full/10": {"per_seed": [entry]},
+            "dp/full/10": {"per_seed": [{**entry, "demos_version": 2}]},  # scored on the demonstrations before v3
             "fdp/new_module_paper/10": {"per_seed": [{**entry, "copy": "random"}]},
             "fdp/new_module_gated_all/10": {"per_seed": [{**entry, "old_data": {"retention": 0.1}}]},  # not "all"
             "fdp/new_module_anchored/10": {"per_seed": [{**entry, "lr": 3e-3, "old_data": {  # its own setting
@@ -170,6 +171,7 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     assert ("full", 1) in fdp_jobs and ("full", 0) not in fdp_jobs and ("new_module_anchored", 0) not in fdp_jobs
     assert ("new_module_paper", 0) not in fdp_jobs and ("new_module_gated_all", 0) in fdp_jobs
     assert table["rows"]["fdp/full/10"]["per_seed"] == [entry]
+    assert ("dp", "full", 10, 0, 0) in planned  # the entry from older demonstrations is made again
     assert {j.settings.demos for j in adapted} == {10} and {j.episodes for j in planned.values()} == {60}
     assert {j.old_episodes for j in planned.values()} == {20}
     own = {(k[0], k[1]): (j.settings.steps, j.settings.lr) for k, j in planned.items() if k[1] != "pretrained"}
@@ -178,6 +180,12 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     assert {j.new_tasks for j in planned.values()} == {("door-close", "drawer-close", "disassemble", "window-open")}
     with pytest.raises(FileNotFoundError, match=r"reproduce metaworld-multitask --seeds 3"):
         adaptation.reproduce("course", 3, tmp_path / "results" / "x.json", "metaworld", pretrained, progress=False)
+    rows["sdp"]["per_seed"][1].pop("demos_version")  # a pretrained policy trained before the v3 demonstrations
+    pretrained.write_text(json.dumps({"experiment_id": "metaworld-multitask", "policies": rows}))
+    with pytest.raises(FileNotFoundError, match=r"no sdp seed 1 checkpoint for .* \(only one trained on version-2 "
+                                                r"demonstrations \(now 3\)\); train it with `python -m fdp_lite "
+                                                r"reproduce metaworld-multitask --seeds 2`"):
+        adaptation.reproduce("course", 2, tmp_path / "results" / "x.json", "metaworld", pretrained, progress=False)
 
 
 def test_arm_adaptation_adds_100_demos_for_the_repeated_rows_and_keeps_its_table(tmp_path, monkeypatch):

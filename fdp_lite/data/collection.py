@@ -23,8 +23,8 @@ def record_episode(env, expert, seed, settle_steps=0):
     while not done or (success and extra < settle_steps):
         extra += int(done)
         phases.append(expert.phase)
+        o.append(np.array(obs, np.float32))  # a copy, kept before the expert reads it (it may write to it)
         action = np.asarray(expert.act(env), np.float32)
-        o.append(np.asarray(obs, np.float32))
         a.append(action)
         ee.append(np.asarray(env.ee_pos(), np.float32))
         ea.append(env.ee_action(action))  # the same action as an end-effector target (arm tasks)

@@ -169,7 +169,8 @@ class MetaWorldExpert:
     def act(self, env):
         with warnings.catch_warnings():  # the policies warn when their gains exceed the action range
             warnings.simplefilter("ignore", UserWarning)
-            return np.clip(self.policy.get_action(env.obs), -1.0, 1.0).astype(np.float32)
+            # a copy: the door policies shift the handle position inside the array they are given
+            return np.clip(self.policy.get_action(env.obs.copy()), -1.0, 1.0).astype(np.float32)
 
 
 # MetaWorld's actions are relative already (the hand's position change), so "delta" is its one action
@@ -243,4 +244,7 @@ METAWORLD = MetaWorldSuite(
     recipe_actions=("delta",), recipe_obs=("all", "no_goal"), budget=BUDGET, adapt_budget=ADAPT_BUDGET,
     adaptation=ADAPTATION, retention=RETENTION,
     adapt_own=ADAPT_OWN, multitask="one policy for the paper's 6 MetaWorld multitask tasks, no task id",
-    camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True, videos=False)
+    camera=((0.7, 1.2, 0.6), (0.0, 0.6, 0.15)), collect_until=True, videos=False,
+    # v3: each step's observation recorded before the expert reads it (MetaWorld's door-open and door-close
+    # policies shift the handle position inside the array they are given; v2 stored the shifted one)
+    demos_version=3)

@@ -45,6 +45,9 @@ class Suite:
     retention: dict = None          # strategy -> its retention weight λ, as the suite's retention tuning chose
     collect_until: bool = False     # collect: try until `episodes` successes (else exactly `episodes` tries)
     videos: bool = True             # whether the evaluator can record its episodes as videos (env.render)
+    # the version of the suite's demonstrations: cached files are named by it, and what was trained or
+    # scored on older ones is not reused (studies); v2: the arm's 55-dim observation and ee actions
+    demos_version: int = 2
 
     # -- tasks ------------------------------------------------------------------------------------
     def task_names(self, split=None):

@@ -71,14 +71,15 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
     grid = [(kind, strategy, study["settings"]) for kind, strategy in study["strategies"]] + [
         (kind, strategy, own) for kind, strategy in OWN["strategies"]]
     for kind, strategy, settings in grid:
-        ckpt = pretrained_checkpoint(pretrained, kind, 0)
+        ckpt = pretrained_checkpoint(pretrained, kind, 0, suite)
         retention = suite.retention_of(strategy, RETENTION) if strategy in RETAINED else None
         for s in settings:
             name = f"{kind}/{strategy}/steps {s['steps']}/lr {s['lr']:g}"
             r = data["rows"].setdefault(name, {"kind": kind, "strategy": strategy, **s, "batch": batch,
                                                "per_seed": [], **({"retention": retention} if retention else {})})
             kept = [e for e in old_rows.get(name, {}).get("per_seed", [])
-                    if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt), batch=batch, **s)]
+                    if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt), batch=batch,
+                            demos_version=suite.demos_version, **s)]
             if kept:
                 r["per_seed"] = kept
                 summarize_row(r)

@@ -23,12 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from ..adapt import RETAINED
+from ..checkpoint import load_checkpoint
 from ..envs import suite as get_suite
 from ..paths import REPO, repo_relative
 from ..pipeline import EVAL_SEED, RETENTION
 from ..stats import paired_difference, run_interval
-from .jobs import AdaptJob
-from .table import ResultsTable, pooled, results_checkpoint
+from .jobs import AdaptJob, demos_version
+from .table import ResultsTable, pooled, read_table, results_checkpoint
 
 ALL, ROUTED = ("dp", "sdp", "mode", "fdp"), ("sdp", "mode", "fdp")
 # the rows: a strategy (fdp_lite.adapt.STRATEGIES), or a VARIANTS name, -> the kinds that take it
@@ -84,10 +85,10 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
 
     for seed in range(seeds):
         for kind in KINDS["full"]:
-            ckpt = pretrained_checkpoint(pretrained, kind, seed)
+            ckpt = pretrained_checkpoint(pretrained, kind, seed, suite)
             r = data["pretrained"].setdefault(kind, {"kind": kind, "per_seed": []})
             kept = [e for e in old_pre.get(kind, {}).get("per_seed", [])
-                    if same(e, seed=seed, pretrained_checkpoint=repo_relative(ckpt))]
+                    if same(e, seed=seed, pretrained_checkpoint=repo_relative(ckpt), demos_version=suite.demos_version)]
             if kept:
                 r["per_seed"].append(kept[0])
             else:
@@ -100,13 +101,14 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", pretrained=None, 
                     if demos in study.get("repeated_only", ()) and (kind, row) not in REPEATED:
                         continue
                     name = f"{kind}/{row}/{demos}"
-                    ckpt = pretrained_checkpoint(pretrained, kind, seed)
+                    ckpt = pretrained_checkpoint(pretrained, kind, seed, suite)
                     r = data["rows"].setdefault(name, {"kind": kind, "strategy": row, "demos": demos, "per_seed": []})
                     s = suite.adapt_settings(budget, demos, kind, strategy)
                     for run in range(2 if (kind, row) in REPEATED else 1):
                         kept = [e for e in old_rows.get(name, {}).get("per_seed", [])
                                 if same(e, seed=seed, pretrained_checkpoint=repo_relative(ckpt), steps=s.steps,
-                                        batch=s.batch, lr=s.lr) and e.get("run", 0) == run and copied_as(e, options)
+                                        batch=s.batch, lr=s.lr, demos_version=suite.demos_version)
+                                and e.get("run", 0) == run and copied_as(e, options)
                                 and (e.get("old_data") or {}).get("retention") == (
                                     suite.retention_of(strategy, RETENTION) if strategy in RETAINED else None)]
                         if kept:
@@ -242,18 +244,24 @@ def copied_as(entry, options):
 
 
 def same(entry, **want):
-    return all(entry.get(k) == v for k, v in want.items())
+    """Whether `entry` has every value of `want` (`demos_version`: as `demos_version(entry)` says)."""
+    return all((demos_version(entry) if k == "demos_version" else entry.get(k)) == v for k, v in want.items())
 
 
-def pretrained_checkpoint(results, kind, seed):
-    """The (kind, seed) checkpoint of a multitask results table, else a FileNotFoundError naming the
-    command that trains it."""
+def pretrained_checkpoint(results, kind, seed, suite):
+    """The (kind, seed) checkpoint of a multitask results table, trained on the suite's demonstrations as
+    they are now (`Suite.demos_version`: as the table's row says, else the checkpoint), else a
+    FileNotFoundError naming the command that trains it."""
     path = results_checkpoint(results, kind, seed) if Path(results).exists() else None
-    if path is None:
+    rows = [r for r in read_table(results, "--pretrained")["policies"].get(kind, {}).get("per_seed", [])
+            if r["seed"] == seed] if path is not None else []
+    version = None if path is None else demos_version(rows[0] if rows else load_checkpoint(path).extra)
+    if version != suite.demos_version:
         experiment = json.loads(Path(results).read_text()).get("experiment_id", "arm-multitask") \
             if Path(results).exists() else "arm-multitask"
-        raise FileNotFoundError(f"pretrained: no {kind} seed {seed} checkpoint for {results}; train it with "
-                                f"`python -m fdp_lite reproduce {experiment} --seeds {seed + 1}`")
+        found = f"only one trained on version-{version} demonstrations (now {suite.demos_version})" if path else "none"
+        raise FileNotFoundError(f"pretrained: no {kind} seed {seed} checkpoint for {results} ({found}); train it "
+                                f"with `python -m fdp_lite reproduce {experiment} --seeds {seed + 1}`")
     return path
 
 

@@ -10,7 +10,7 @@ without the goal is at most DROP below its R² with it. The regime study's no-go
 tasks that are not (declared in `regimes.REGIMES` after this table, before their first result).
 """
 from ..envs import suite as get_suite
-from .jobs import RegressJob
+from .jobs import RegressJob, demos_version
 from .table import ResultsTable
 
 DEMOS, HELD_OUT, STEPS, DROP = 25, 5, 3000, 0.1
@@ -34,8 +34,9 @@ def reproduce(budget="course", out=None, suite="metaworld", jobs_at_once=2, prog
         settings=settings, tasks=suite.task_names("pretrain"), rows={})
     jobs = {}
     for task in data["tasks"]:
-        if task in table.old.get("rows", {}):
-            data["rows"][task] = table.old["rows"][task]
+        kept = table.old.get("rows", {}).get(task)
+        if kept and demos_version(kept) == suite.demos_version:
+            data["rows"][task] = kept
         else:
             jobs[task] = RegressJob(task, settings["demos"], tuple(settings["goal_entries"]), settings["held_out"],
                                     settings["steps"], settle=settings["settle"])

@@ -19,6 +19,12 @@ from ..settings import Recipe, TrainSettings
 from ..train import resolve_mode
 
 RECIPE_BEFORE = dict(settle=0)  # what checkpoints trained before a recipe field existed used
+DEMOS_BEFORE = 2  # the demonstrations' version behind what was trained or scored before it was recorded
+
+
+def demos_version(entry):
+    """The version of the demonstrations behind `entry` (a checkpoint's extra, or a study's entry)."""
+    return entry.get("demos_version", DEMOS_BEFORE)
 RUN_SEED = 100  # adaptation run r of a pretrained seed s trains with seed s + RUN_SEED * r
 
 
@@ -46,7 +52,7 @@ class TrainJob:
                            recipe=self.recipe, settings=self.settings)
         policy = load_checkpoint(self.checkpoint, kind=self.kind)
         res = {"seed": self.seed, "train_seconds": log["train_seconds"], "checkpoint": repo_relative(self.checkpoint),
-               "params": log["params"], "width": log["config"]["width"],
+               "params": log["params"], "width": log["config"]["width"], "demos_version": log["demos_version"],
                "final_val_mse": log["val_mse"][-1]["mse"] if log["val_mse"] else None}
         for name, options in self.scores:
             res[name] = evaluate_tasks(policy, list(self.tasks), self.episodes, self.eval_seed, dict(options or {}),
@@ -55,8 +61,8 @@ class TrainJob:
 
     def done(self):
         """Whether the checkpoint exists and was trained for exactly this job (kind, seed, recipe,
-        steps, batch, demos and the expert's mode, tasks, budget, width, components, FDP's router,
-        training mode); an unreadable file is not."""
+        steps, batch, demos, their version and the expert's mode, tasks, budget, width, components,
+        FDP's router, training mode); an unreadable file is not."""
         if not Path(self.checkpoint).exists():
             return False
         try:
@@ -66,6 +72,7 @@ class TrainJob:
         e, s, c = policy.extra, self.settings, policy.config
         return (e.get("seed") == self.seed and e.get("steps") == s.steps and e.get("demos_per_task") == s.demos
                 and e.get("expert_mode") == s.expert_mode
+                and demos_version(e) == resolve(list(self.tasks))[0].demos_version
                 and trained_batch(self.checkpoint, e) == s.batch
                 and {**RECIPE_BEFORE, **e.get("recipe", {})} == self.recipe.to_dict()
                 and e.get("tasks") == list(self.tasks) and e.get("budget") == self.budget
@@ -105,7 +112,8 @@ class AdaptJob:
         return {(t, self.settings.demos, self.settle, None) for t in self.new_tasks} | old
 
     def run(self):
-        res = {"seed": self.seed, "pretrained_checkpoint": repo_relative(self.pretrained)}
+        res = {"seed": self.seed, "pretrained_checkpoint": repo_relative(self.pretrained),
+               "demos_version": resolve(list(self.new_tasks))[0].demos_version}
         if self.run_index:
             res.update(run=self.run_index, adapt_seed=self.seed + RUN_SEED * self.run_index)
         if self.strategy is None:
@@ -177,7 +185,7 @@ class RegressJob:
         obs, act = torch.as_tensor(d.obs), torch.as_tensor(d.action)
         keep = [i for i in range(obs.shape[1]) if i not in set(self.drop)]
         res = {"task": self.task, "train_steps": int(cut), "held_out_steps": int(len(obs) - cut),
-               "held_out_episodes": self.held_out}
+               "held_out_episodes": self.held_out, "demos_version": resolve([self.task])[0].demos_version}
         for name, cols in (("all", list(range(obs.shape[1]))), ("without", keep)):
             res[f"r2_{name}"] = round(_fit_r2(obs[:, cols], act, cut, self.steps, self.seed), 4)
         return res

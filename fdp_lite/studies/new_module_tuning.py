@@ -56,7 +56,7 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
                                                                 "reads": "observations"},
         validation=f"{study['episodes']} episodes per new task and {study['old_episodes']} per old task on env seeds "
                    f"{VAL_SEED}.. (never the evaluation seeds {EVAL_SEED}..)", rows={})
-    ckpt = pretrained_checkpoint(pretrained, "fdp", 0)
+    ckpt = pretrained_checkpoint(pretrained, "fdp", 0, suite)
     jobs = {}
     for name, change in ROWS.items():
         row = {**BASE, **change}
@@ -66,7 +66,8 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
         r = data["rows"][name] = {"kind": "fdp", **row, "demos": demos, "new_width": width, "steps": settings.steps,
                                   "lr": settings.lr, "per_seed": []}
         kept = [e for e in table.old.get("rows", {}).get(name, {}).get("per_seed", [])
-                if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt), steps=settings.steps, lr=settings.lr)]
+                if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt), steps=settings.steps, lr=settings.lr,
+                        demos_version=suite.demos_version)]
         if kept:
             r["per_seed"] = kept
             summarize_row(r)

@@ -23,7 +23,7 @@ from ..pipeline import EVAL_SEED, POLICY, policy_config
 from ..policies import make_policy, match_params
 from ..settings import split_change
 from ..stats import paired_difference, run_interval
-from .jobs import TrainJob
+from .jobs import TrainJob, demos_version
 from .table import ResultsTable, matching_table, pooled, slug
 
 SEEDS = 5
@@ -123,7 +123,8 @@ def multitask_runs(path, experiment, budget, suite, tasks, recipe, settings, epi
             and settings == suite.train_settings(budget) and suite.eval_episodes(budget) == episodes)
     return {(kind, e["seed"]): {**e, "settings": settings.to_dict(), "recipe": recipe.to_dict(),
                                 "trained_on": list(tasks), "from": repo_relative(path)}
-            for kind in ("fdp", "dp") for e in mt.get("policies", {}).get(kind, {}).get("per_seed", [])} if same else {}
+            for kind in ("fdp", "dp") for e in mt.get("policies", {}).get(kind, {}).get("per_seed", [])
+            if demos_version(e) == suite.demos_version} if same else {}
 
 
 def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None, pretrained=None, jobs_at_once=2,
@@ -163,7 +164,8 @@ def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None,
                                recipe, s, EVAL_SEED + 1000 * seed, episodes)
                 kept = [e for e in old.get(regime, {}).get("rows", {}).get(kind, {}).get("per_seed", [])
                         if e["seed"] == seed and e.get("settings") == s.to_dict()
-                        and e.get("recipe") == recipe.to_dict() and e.get("trained_on") == list(tasks)]
+                        and e.get("recipe") == recipe.to_dict() and e.get("trained_on") == list(tasks)
+                        and demos_version(e) == suite.demos_version]
                 if kept or (kind, seed) in reused:
                     row["per_seed"].append(kept[0] if kept else reused[(kind, seed)])
                 else:

@@ -40,13 +40,13 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
         old_data={"demos_per_task": study["old_demos"], "reads": "observations"},
         validation=f"{study['episodes']} episodes per new task and {study['old_episodes']} per old task on env seeds "
                    f"{VAL_SEED}.. (never the evaluation seeds {EVAL_SEED}..)", rows={})
-    ckpt = pretrained_checkpoint(pretrained, "fdp", 0)
+    ckpt = pretrained_checkpoint(pretrained, "fdp", 0, suite)
     jobs = {}
     for strategy, weight in [(s, w) for s, weights in RETENTIONS.items() for w in weights]:
         name = f"fdp/{strategy}/retention {weight:g}"
         r = data["rows"][name] = {"kind": "fdp", "strategy": strategy, "retention": weight, "per_seed": []}
         kept = [e for e in table.old.get("rows", {}).get(name, {}).get("per_seed", [])
-                if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt))]
+                if same(e, seed=0, pretrained_checkpoint=repo_relative(ckpt), demos_version=suite.demos_version)]
         if kept:
             r["per_seed"] = kept
             summarize_row(r)
