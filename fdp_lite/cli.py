@@ -90,6 +90,9 @@ def build_parser():
     p.add_argument("--no-arm", action="store_true", help="skip the arm-task evaluation entry (about 40 s)")
     p.add_argument("--train-modes", action="store_true",
                    help="also time the compiled training mode (compiles each policy first: about a minute)")
+    p.add_argument("--adapt", choices=SUITES, default=None,
+                   help="instead: the training seconds of one adaptation run at each of that suite's own course "
+                        "settings, one run at a time (a few minutes; --threads 1 for one core)")
     add_threads(p)
     p = sub.add_parser("tasks", help="list the arm tasks with their split and sizes")
     p.add_argument("--json", action="store_true")
@@ -234,6 +237,10 @@ def bench_command(args):
     from . import bench
 
     torch.set_num_threads(args.threads)
+    if args.adapt:
+        result = bench.adapt_training(args.adapt)
+        print(json.dumps(result, indent=2 if args.json else None))
+        return 0
     result = bench.run(repeats=args.repeats, width=args.width, arm=not args.no_arm, train_modes=args.train_modes)
     if args.json:
         print(json.dumps(result, indent=2))

@@ -91,3 +91,17 @@ def test_an_error_of_the_first_step_is_raised_as_it_is_when_nothing_compiles(mod
     with pytest.raises(ValueError, match=r"batch\['obs'\]: got shape \(4, 2, 6\)"):
         fit(make_policy("dp", CFG), bad, 3, progress=False, mode=mode)
     assert not [w for w in recwarn if "torch.compile failed" in str(w.message)]
+
+
+def test_bench_times_one_adaptation_run_per_setting(tmp_path, monkeypatch):
+    """bench --adapt: each row trains once from the committed seed-0 checkpoint, at that row's settings."""
+    from fdp_lite.envs import suite
+
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path))
+    r = bench.adapt_training("arm", "fast", rows=["dp/full_distill", "fdp/new_module_gated_all"], old_demos=1)
+    steps = suite("arm").adapt_settings("fast", 1).steps
+    assert set(r["rows"]) == {"dp/full_distill", "fdp/new_module_gated_all"} and r["demos_per_task"] == max(
+        suite("arm").adaptation["fast"]["demos"])
+    assert {row["steps"] for row in r["rows"].values()} == {steps}
+    assert r["max_train_seconds"] == max(row["train_seconds"] for row in r["rows"].values()) > 0
+    assert (tmp_path / "bench" / "arm_fdp_new_module_gated.pt").exists()
