@@ -62,3 +62,55 @@ def phase_entropy(trace):
     """{phase: mean weight entropy over the trace's steps in that phase}, phases in episode order."""
     h, phases = entropy(trace["weights"]), np.asarray(trace["phases"])
     return {p: float(h[phases == p].mean()) for p in dict.fromkeys(trace["phases"])}
+
+
+def mutual_information(top, phases):
+    """How much the router's top component says about the expert's phase (or any other label per
+    step, e.g. the task): the plug-in estimate of I(top; phase) in nats from the counts of (top
+    component, phase) over steps, and the same divided by the phase entropy H(phase) (0: nothing;
+    1: the top component names the phase). {"nats", "fraction", "steps"}."""
+    top, phases = np.asarray(top), np.asarray(phases)
+    if top.ndim != 1 or top.shape != phases.shape or len(top) == 0:
+        raise ValueError(f"top, phases: got shapes {top.shape} and {phases.shape}, expected one top component and "
+                         f"one phase per step (equal, non-empty)")
+    a, b = np.unique(top, return_inverse=True)[1], np.unique(phases, return_inverse=True)[1]
+    joint = np.zeros((a.max() + 1, b.max() + 1))
+    np.add.at(joint, (a, b), 1.0)
+    joint /= joint.sum()
+    outer = joint.sum(1, keepdims=True) * joint.sum(0, keepdims=True)
+    nz = joint > 0
+    mi = float((joint[nz] * np.log(joint[nz] / outer[nz])).sum())
+    pb = joint.sum(0)
+    h = float(-(pb * np.log(pb)).sum())
+    return {"nats": mi, "fraction": mi / h if h > 0 else 0.0, "steps": int(len(top))}
+
+
+def usage_profile(traces):
+    """Each component's mean router weight in each (task, phase) of expert episodes: (keys, (K, F)),
+    keys the F "task/phase" names in order of appearance. `traces`: {task: [router_trace(...), ...]}."""
+    sums = {}
+    for task, runs in traces.items():
+        for tr in runs:
+            for w, p in zip(tr["weights"], tr["phases"]):
+                s = sums.setdefault(f"{task}/{p}", [0.0, 0])
+                s[0], s[1] = s[0] + np.asarray(w, np.float64), s[1] + 1
+    keys = list(sums)
+    return keys, np.stack([sums[k][0] / sums[k][1] for k in keys], axis=1)
+
+
+def matched_similarity(a, b):
+    """Whether two FDPs' components play the same roles: the components of `b` matched to those of
+    `a` (a permutation) so the mean correlation of their profiles (rows of (K, F) arrays, e.g.
+    usage_profile or a masking matrix's drops) is highest. {"matched": that mean, "permutation":
+    b's component for each of a's, "chance": the mean over every permutation} (K! of them)."""
+    from itertools import permutations
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.ndim != 2 or a.shape != b.shape or a.shape[0] > 8:
+        raise ValueError(f"a, b: got shapes {a.shape} and {b.shape}, expected two equal (K, F) profiles, K <= 8")
+    za, zb = ((x - x.mean(1, keepdims=True)) / (x.std(1, keepdims=True) + 1e-12) for x in (a, b))
+    corr = za @ zb.T / a.shape[1]  # (K, K): corr[i, j] between a's component i and b's j
+    k = a.shape[0]
+    scores = {p: float(np.mean(corr[np.arange(k), list(p)])) for p in permutations(range(k))}
+    best = max(scores, key=scores.get)
+    return {"matched": scores[best], "permutation": list(best), "chance": float(np.mean(list(scores.values())))}

@@ -73,3 +73,26 @@ def test_predict_most_hurt_check():
         ex.check_predict_most_hurt.strict_check(least)
     with pytest.raises(ex.ExerciseError, match="expected a list of"):
         ex.check_predict_most_hurt.strict_check(lambda w: "cube-red")
+
+
+def test_mutual_information_of_the_top_component_and_the_phase():
+    phases = ["approach"] * 4 + ["grasp"] * 4
+    named = analysis.mutual_information([0] * 4 + [2] * 4, phases)  # the top component names the phase
+    assert named["nats"] == pytest.approx(np.log(2)) and named["fraction"] == pytest.approx(1.0)
+    blind = analysis.mutual_information([0, 1] * 4, phases)  # the same split in both phases: nothing
+    assert blind["nats"] == pytest.approx(0.0, abs=1e-12) and blind["steps"] == 8
+    partial = analysis.mutual_information([0, 0, 0, 1, 1, 1, 1, 0], phases)
+    assert 0 < partial["fraction"] < 1
+    with pytest.raises(ValueError, match=r"top, phases: got shapes \(3,\) and \(8,\)"):
+        analysis.mutual_information([0, 1, 2], phases)
+
+
+def test_matched_similarity_finds_the_components_of_another_seed():
+    a = np.random.default_rng(0).random((4, 12))
+    b = a[[2, 0, 3, 1]] + 0.01 * np.random.default_rng(1).random((4, 12))  # the same roles, shuffled
+    r = analysis.matched_similarity(a, b)
+    assert r["permutation"] == [1, 3, 0, 2] and r["matched"] > 0.99 and r["chance"] < 0.5
+    other = analysis.matched_similarity(a, np.random.default_rng(2).random((4, 12)))
+    assert other["matched"] < r["matched"] and other["matched"] >= other["chance"]
+    with pytest.raises(ValueError, match=r"a, b: got shapes \(4, 12\) and \(3, 12\)"):
+        analysis.matched_similarity(a, a[:3])

@@ -597,3 +597,39 @@ def test_retention_tuning_plans_each_weight_on_validation_seeds(tmp_path, monkey
         (s, VAL_SEED, OLD_DEMOS, 10) for s in ("new_module_anchored", "new_module_gated")}
     assert all(("stack", OLD_DEMOS, 8, None) in j.demos() for j in planned.values())  # the old tasks' observations
     assert table["old_data"] == {"demos_per_task": OLD_DEMOS, "reads": "observations"} and table["choice"] == {}
+
+
+def test_arm_roles_plans_one_job_per_seed_and_summarizes_across_seeds(tmp_path, monkeypatch):
+    """reproduce arm-roles: one job per FDP seed of the multitask table, on that table's evaluation
+    episodes; the summary matches components across seeds; too few or too many seeds are refused."""
+    from fdp_lite.pipeline import EVAL_SEED
+    from fdp_lite.studies import roles
+
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
+    roles.reproduce("course", 3, tmp_path / "results" / "roles.json", progress=False)
+    assert sorted(planned) == ["seed 0", "seed 1", "seed 2"]
+    assert [j.seed for j in planned.values()] == [EVAL_SEED, EVAL_SEED + 1000, EVAL_SEED + 2000]
+    assert {(j.episodes, j.traces) for j in planned.values()} == {(roles.EPISODES, roles.TRACES)}
+    for bad in (1, 99):
+        with pytest.raises(ValueError, match=rf"seeds: got {bad}, expected an integer from 2"):
+            roles.reproduce("course", bad, tmp_path / "results" / "x.json", progress=False)
+    # three seeds whose components do the same things in another order: matched exactly
+    usage = np.random.default_rng(0).random((4, 6))
+    drop = np.random.default_rng(1).random((4, 2))
+    info = {"phase, per task": {t: {"fraction": 0.5} for t in ("a", "b")}, "phase, every task": {"fraction": 0.4},
+            "task": {"fraction": 0.1}}
+
+    def entry(order):
+        return {"drop": {str(i): dict(zip("ab", drop[j])) for i, j in enumerate(order)},
+                "profile_keys": [f"k{c}" for c in range(6)], "usage_profile": usage[order].tolist(),
+                "information": info}
+
+    data = {"tasks": ["a", "b"], "per_seed": {"0": entry([0, 1, 2, 3]), "1": entry([3, 2, 1, 0]),
+                                              "2": entry([1, 0, 3, 2])}}
+    roles.summarize(data)
+    assert data["same_roles"]["usage"]["pairs"] == 3
+    assert data["same_roles"]["usage"]["matched"]["mean"] == pytest.approx(1.0)
+    assert data["same_roles"]["masking drops"]["matched_min"] == pytest.approx(1.0)
+    assert data["largest_drop"]["a"]["mean"] == pytest.approx(drop[:, 0].max())
+    assert data["components_needed"]["mean"] == int((drop >= roles.NEEDED).any(1).sum())

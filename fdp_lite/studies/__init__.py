@@ -23,7 +23,7 @@ EXPERIMENTS = {
     "metaworld-retention-tuning": ("retention_tuning", "metaworld"),
     "arm-new-module-tuning": ("new_module_tuning", "arm"),
     "arm-regimes": ("regimes", "arm"), "metaworld-regimes": ("regimes", "metaworld"),
-    "metaworld-goal-check": ("goal_check", "metaworld"),
+    "metaworld-goal-check": ("goal_check", "metaworld"), "arm-roles": ("roles", None),
 }
 # the committed table of each experiment (`reproduce`'s default --out)
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}

@@ -163,6 +163,47 @@ class AloneJob:
 
 
 @dataclass(frozen=True)
+class RolesJob:
+    """What each component of an FDP checkpoint does: success per task with that one component
+    switched off (`predict_action(mask=...)`: the others' weights renormalised), `episodes` per task
+    from env seed `seed`; and the router's weights along `traces` expert episodes per task (env seeds
+    `trace_seed` ..): their usage profile per (task, phase) and how much the top component says about
+    the phase (fdp_lite.analysis)."""
+    checkpoint: Path
+    tasks: tuple
+    seed: int
+    episodes: int
+    traces: int
+    trace_seed: int
+
+    def demos(self):
+        return set()
+
+    def run(self):
+        from ..analysis import mutual_information, router_trace, usage_profile
+
+        policy = load_checkpoint(self.checkpoint, kind="fdp")
+        suite, tasks = resolve(list(self.tasks))
+        k = policy.num_components
+        off = {}
+        for i in range(k):
+            mask = tuple(j != i for j in range(k))
+            off[str(i)] = {t: evaluate(policy, t, self.episodes, seed=self.seed, progress=False, options={"mask": mask},
+                                       workers=1, suite=suite)["success_rate"] for t in tasks}
+        traces = {t: [router_trace(policy, t, self.trace_seed + j) for j in range(self.traces)] for t in tasks}
+        keys, profile = usage_profile(traces)
+        top = {t: np.concatenate([tr["weights"].argmax(-1) for tr in runs]) for t, runs in traces.items()}
+        phases = {t: np.concatenate([tr["phases"] for tr in runs]) for t, runs in traces.items()}
+        every_top = np.concatenate([top[t] for t in tasks])
+        info = {"phase, per task": {t: mutual_information(top[t], phases[t]) for t in tasks},
+                "phase, every task": mutual_information(every_top, np.concatenate([phases[t] for t in tasks])),
+                "task": mutual_information(every_top, np.concatenate([[t] * len(top[t]) for t in tasks]))}
+        return {"checkpoint": repo_relative(self.checkpoint), "components": k, "one_off": off,
+                "profile_keys": keys, "usage_profile": np.round(profile, 4).tolist(), "information": info,
+                "demos_version": suite.demos_version}
+
+
+@dataclass(frozen=True)
 class RegressJob:
     """How well the expert's action is predicted from the state, with and without some entries:
     an MLP regressor (one step's observation -> its action, no history) fitted on the first demonstrations
