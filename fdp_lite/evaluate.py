@@ -110,6 +110,36 @@ class PolicyAgent:
         return actions.cpu().numpy()
 
 
+class NoisyAgent:
+    """An agent (e.g. a PolicyAgent) that sees every observation with Gaussian noise of standard
+    deviation `sigma` added to each number (in the observation's own units: m, rad, flags), drawn from
+    its own seeded stream: a robustness check of what a policy does with imperfect state estimates.
+    The environment and its success are untouched."""
+
+    def __init__(self, agent, sigma, seed=0):
+        if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not np.isfinite(sigma) or sigma < 0:
+            raise ValueError(f"sigma: got {sigma!r}, expected a finite number >= 0")
+        self.agent, self.sigma = agent, float(sigma)
+        self.rng = np.random.default_rng(seed)
+        self.config = getattr(getattr(agent, "policy", None), "config", None)  # the policy's action space
+
+    def _noisy(self, obs):
+        obs = np.asarray(obs, np.float32)
+        return (obs + self.rng.normal(0.0, self.sigma, obs.shape)).astype(np.float32) if self.sigma else obs
+
+    def check(self, env, task):
+        self.agent.check(env, task)
+
+    def reset(self, i, env, obs, seed):
+        self.agent.reset(i, env, self._noisy(obs), seed)
+
+    def observe(self, i, obs):
+        self.agent.observe(i, self._noisy(obs))
+
+    def plan(self, live, envs):
+        return self.agent.plan(live, envs)
+
+
 class ExpertAgent:
     """The task's scripted expert (`suite.make_expert`; None: the task's suite), one per episode
     (seeded like the episode), one action per plan."""

@@ -273,3 +273,24 @@ def test_expert_phases_come_in_order():
             if done:
                 break
         assert [k for k, _ in itertools.groupby(seen)] == phases and set(seen) <= set(PHASES)
+
+
+def test_objects_start_outside_the_spawn_box_only_when_asked():
+    """ArmEnv.spawn_margin: 0 (the default) is the demonstrations' start distribution, seed for seed;
+    a margin puts every brick and target outside the box, within the margin of it."""
+    from fdp_lite.envs.arm import BRICKS, SPAWN, ArmEnv
+
+    lo, hi = np.array(SPAWN[0]), np.array(SPAWN[1])
+    for task in ("stack", "cube-red", "reach"):
+        env = ArmEnv(task)
+        env.spawn_margin = 0.04
+        for seed in range(4):
+            before = ArmEnv(task).reset(seed)
+            env.reset(seed)
+            bricks = [env.data.qpos[env._brick_q[c]:env._brick_q[c] + 2] for c in BRICKS[task]]
+            for p in bricks + ([env.target_pos[:2]] if task != "stack" else []):
+                assert ((p < lo).any() or (p > hi).any()) and (p >= lo - 0.04 - 1e-9).all() \
+                    and (p <= hi + 0.04 + 1e-9).all(), (task, seed, p)
+            env.spawn_margin = 0.0
+            assert np.array_equal(env.reset(seed), before)  # no margin: the same episode start as ever
+            env.spawn_margin = 0.04

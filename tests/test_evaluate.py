@@ -207,3 +207,28 @@ def test_building_many_environments_shows_a_bar(monkeypatch, capsys):
     assert len(ev.env_pool("reach", 21, progress=True)) == 21
     assert "build reach environments" in capsys.readouterr().err
     assert len(ev.env_pool("reach", 21, progress=True)) == 21 and not capsys.readouterr().err  # built once
+
+
+def test_a_noisy_agent_sees_noisy_observations_and_no_noise_changes_nothing():
+    """NoisyAgent: what the policy sees is perturbed by the given σ, the environment is not; σ = 0
+    gives the plain agent's episodes exactly."""
+    seen = []
+
+    class Recording(ev.PolicyAgent):
+        def observe(self, i, obs):
+            seen.append(np.array(obs))
+            super().observe(i, obs)
+
+    policy = TowardTarget()
+    plain = ev.evaluate(policy, "reach", 2, seed=5, progress=False, workers=1)
+    quiet = ev.evaluate(ev.NoisyAgent(ev.PolicyAgent(policy, 5), 0.0), "reach", 2, seed=5, progress=False, workers=1)
+    assert quiet["episode_lengths"] == plain["episode_lengths"] and quiet["success"] == plain["success"]
+    noisy = ev.NoisyAgent(Recording(policy, 5), 0.05, seed=1)
+    env = arm.ArmEnv("reach")
+    obs = env.reset(5)
+    noisy.reset(0, env, obs, 5)
+    noisy.observe(0, obs)
+    assert 0.02 < float(np.std(seen[0] - obs)) < 0.08 and noisy.config is policy.config
+    for bad in (-0.1, float("nan"), True):
+        with pytest.raises(ValueError, match=r"sigma: got .*, expected a finite number >= 0"):
+            ev.NoisyAgent(ev.PolicyAgent(policy, 0), bad)

@@ -633,3 +633,31 @@ def test_arm_roles_plans_one_job_per_seed_and_summarizes_across_seeds(tmp_path, 
     assert data["same_roles"]["masking drops"]["matched_min"] == pytest.approx(1.0)
     assert data["largest_drop"]["a"]["mean"] == pytest.approx(drop[:, 0].max())
     assert data["components_needed"]["mean"] == int((drop >= roles.NEEDED).any(1).sum())
+
+
+def test_arm_robustness_plans_every_kind_and_seed_under_each_condition(tmp_path, monkeypatch):
+    """reproduce arm-robustness: each condition for every policy and seed of the multitask table (and the
+    expert where the starts move), on that table's evaluation episodes; a table's runs are kept."""
+    from fdp_lite.pipeline import EVAL_SEED
+    from fdp_lite.studies import robustness
+
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", lambda jobs, *a, **k: planned.update(jobs))
+    out = tmp_path / "results" / "robust.json"
+    table = robustness.reproduce("course", 2, out, progress=False)
+    kinds = len(robustness.KINDS)
+    assert len(planned) == 2 * (kinds * len(robustness.CONDITIONS) + 1)
+    noisy = [j for j in planned.values() if j.noise]
+    assert {j.noise for j in noisy} == {0.01, 0.03} and {j.seed for j in noisy} == {EVAL_SEED, EVAL_SEED + 1000}
+    shifted = [j for j in planned.values() if j.margin]
+    assert len(shifted) == 2 * (kinds + 1) and sum(j.checkpoint is None for j in shifted) == 2  # the expert
+    assert {j.episodes for j in planned.values()} == {robustness.EPISODES} and table["seeds_requested"] == 2
+    name = next(iter(robustness.CONDITIONS))
+    kept = {"seed": 0, "checkpoint": "data/checkpoints/arm_multitask/fdp_s0.pt", "tasks": {}, "mean_success": 0.5}
+    table["conditions"][name]["rows"]["fdp"]["per_seed"] = [kept]
+    out.write_text(json.dumps(table))
+    planned.clear()
+    again = robustness.reproduce("course", 2, out, progress=False)
+    assert (name, "fdp", "seed 0") not in planned and again["conditions"][name]["rows"]["fdp"]["per_seed"] == [kept]
+    with pytest.raises(ValueError, match=r"seeds: got 1, expected an integer from 2"):
+        robustness.reproduce("course", 1, tmp_path / "results" / "x.json", progress=False)

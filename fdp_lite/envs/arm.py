@@ -55,6 +55,7 @@ IK_DAMPING = 0.05
 IK_ROT_WEIGHT = 0.3        # metres per radian of orientation error, in the IK's error vector
 ARM_OFFSET = (0.0, 0.4, 0.0)
 BRICK_HALF = 0.02          # bricks are 4 cm cubes
+SPAWN = ((-0.14, -0.08), (0.14, 0.10))  # where objects start on the table (x, y; m): demonstrations and evaluation
 PAD_RADIUS = 0.05
 PEDESTAL_HALF = 0.035      # pedestal top is 7 cm square
 PEDESTAL_HEIGHT = {"place-low": 0.05, "place-high": 0.15}
@@ -187,6 +188,9 @@ class ArmEnv:
         self._scratch = mujoco.MjData(self._m)  # forward kinematics / IK without touching the state
         self._jacp, self._jacr = np.zeros((3, self._m.nv)), np.zeros((3, self._m.nv))
         self._rng = np.random.default_rng(seed)
+        # objects (and the reach target) start in the SPAWN box; a margin > 0 (m) starts each of them
+        # outside it instead, at most that far beyond its edges (a robustness check, not a training range)
+        self.spawn_margin = 0.0
         self._q_target = np.zeros(6)
         self._grip = -1.0
         self.target_pos = np.zeros(3)
@@ -307,7 +311,7 @@ class ArmEnv:
         gap = 0.15 if self.name.startswith("place-") else 0.11
         pts = []
         while len(pts) < n:
-            p = rng.uniform((-0.14, -0.08), (0.14, 0.10))
+            p = self._spawn(rng, SPAWN)
             if all(np.linalg.norm(p - o) > gap for o in pts):
                 pts.append(p)
         for i, c in enumerate(BRICKS[self.name]):
@@ -320,7 +324,7 @@ class ArmEnv:
         elif self.name.startswith("place-"):
             self.target_pos = np.array([pts[-1][0], pts[-1][1], PEDESTAL_HEIGHT[self.name]])
         elif self.name == "reach":
-            self.target_pos = rng.uniform((-0.14, -0.08, 0.06), (0.14, 0.10, 0.25))
+            self.target_pos = self._spawn(rng, (SPAWN[0] + (0.06,), SPAWN[1] + (0.25,)))
         if self._target_mocap is not None:
             # the pad / pedestal body stands on the table; the reach marker sits at the target
             d.mocap_pos[self._target_mocap] = (self.target_pos if self.name == "reach"
@@ -329,6 +333,18 @@ class ArmEnv:
         self.t = 0
         self.success = False
         return self._obs()
+
+    def _spawn(self, rng, box):
+        """A point of `box` ((low), (high)), or with `spawn_margin` one outside it in x or y, within the
+        margin of its edges (the height, if any, as in the box)."""
+        lo, hi = np.asarray(box[0], float), np.asarray(box[1], float)
+        if not self.spawn_margin:
+            return rng.uniform(lo, hi)
+        grow = np.array([self.spawn_margin] * 2 + [0.0] * (len(lo) - 2))
+        while True:
+            p = rng.uniform(lo - grow, hi + grow)
+            if (p[:2] < lo[:2]).any() or (p[:2] > hi[:2]).any():
+                return p
 
     def _obs(self):
         d = self._d

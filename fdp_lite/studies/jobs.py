@@ -163,6 +163,47 @@ class AloneJob:
 
 
 @dataclass(frozen=True)
+class RobustJob:
+    """A checkpoint (None: the scripted expert) scored on every task under one perturbation of
+    evaluation only: `noise` (Gaussian, on each number of what the policy sees, fdp_lite.evaluate.NoisyAgent;
+    its stream seeded by the episodes' first seed, so every policy meets the same noise) or `margin`
+    (objects and targets start outside the demonstrations' spawn box, up to that far beyond it, ArmEnv.spawn_margin);
+    `episodes` per task from env seed `seed`."""
+    checkpoint: Path
+    tasks: tuple
+    seed: int
+    episodes: int
+    noise: float = 0.0
+    margin: float = 0.0
+
+    def demos(self):
+        return set()
+
+    def run(self):
+        from ..evaluate import NoisyAgent, PolicyAgent, env_pool
+
+        suite, tasks = resolve(list(self.tasks))
+        policy = load_checkpoint(self.checkpoint) if self.checkpoint else None
+        space = policy.config.action_space if policy is not None else None
+        out = {}
+        for task in tasks:
+            envs = env_pool(task, self.episodes, space, suite)  # the environments `evaluate` steps (workers=1)
+            for env in envs:
+                env.spawn_margin = self.margin
+            agent = PolicyAgent(policy, self.seed, suite=suite) if policy is not None else "expert"
+            if self.noise:
+                agent = NoisyAgent(agent, self.noise, self.seed)
+            try:
+                r = evaluate(agent, task, self.episodes, seed=self.seed, progress=False, workers=1, suite=suite)
+            finally:
+                for env in envs:
+                    env.spawn_margin = 0.0
+            out[task] = {"successes": r["successes"], "episodes": r["episodes"], "success_rate": r["success_rate"]}
+        return {"checkpoint": repo_relative(self.checkpoint) if self.checkpoint else None, "tasks": out,
+                "mean_success": float(np.mean([v["success_rate"] for v in out.values()]))}
+
+
+@dataclass(frozen=True)
 class RolesJob:
     """What each component of an FDP checkpoint does: success per task with that one component
     switched off (`predict_action(mask=...)`: the others' weights renormalised), `episodes` per task
