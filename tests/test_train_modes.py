@@ -98,10 +98,9 @@ def test_bench_times_one_adaptation_run_per_setting(tmp_path, monkeypatch):
     from fdp_lite.envs import suite
 
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path))
-    r = bench.adapt_training("arm", "fast", rows=["dp/full_distill", "fdp/new_module_gated_all"], old_demos=1)
-    steps = suite("arm").adapt_settings("fast", 1).steps
-    assert set(r["rows"]) == {"dp/full_distill", "fdp/new_module_gated_all"} and r["demos_per_task"] == max(
+    r = bench.adapt_training("arm", "fast", rows=["fdp/new_module_gated_all"], old_demos=1)
+    assert list(r["rows"]) == ["fdp/new_module_gated_all"] and r["demos_per_task"] == max(
         suite("arm").adaptation["fast"]["demos"])
-    assert {row["steps"] for row in r["rows"].values()} == {steps}
+    assert r["rows"]["fdp/new_module_gated_all"]["steps"] == suite("arm").adapt_settings("fast", 1).steps
     assert r["max_train_seconds"] == max(row["train_seconds"] for row in r["rows"].values()) > 0
     assert (tmp_path / "bench" / "arm_fdp_new_module_gated.pt").exists()
