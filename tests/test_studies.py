@@ -661,3 +661,17 @@ def test_arm_robustness_plans_every_kind_and_seed_under_each_condition(tmp_path,
     assert (name, "fdp", "seed 0") not in planned and again["conditions"][name]["rows"]["fdp"]["per_seed"] == [kept]
     with pytest.raises(ValueError, match=r"seeds: got 1, expected an integer from 2"):
         robustness.reproduce("course", 1, tmp_path / "results" / "x.json", progress=False)
+
+
+def test_the_multitask_summary_gives_run_level_intervals_and_fdp_paired_by_seed():
+    def run(seed, m):
+        return {"seed": seed, "params": 10, "width": 8, "train_seconds": 1.0, "mean_success": m,
+                "tasks": {"reach": {"successes": int(40 * m), "episodes": 40, "success_rate": m}}}
+
+    data = {"policies": {"dp": {"per_seed": [run(0, 0.5), run(1, 0.7), run(2, 0.6)]},
+                         "fdp": {"per_seed": [run(0, 0.6), run(1, 0.8), run(2, 0.75)]}}}
+    multitask.summarize_policies(data)
+    assert data["policies"]["fdp"]["across_runs"]["runs"] == 3 and data["seeds_run"] == [0, 1, 2]
+    d = data["paired"]["fdp - dp"]
+    assert d["mean"] == pytest.approx(0.1166667) and 0 < d["low"] < d["mean"] < d["high"]
+    assert any(line.startswith("fdp - dp: +0.117") for line in multitask.lines(data))

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..envs import suite as get_suite
 from ..pipeline import EVAL_SEED, POLICY
+from ..stats import paired_difference, run_interval
 from .jobs import TrainJob
 from .table import ResultsTable, pooled
 
@@ -58,8 +59,10 @@ def reproduce(budget="course", seeds=3, out=None, suite="arm", policies=POLICIES
 
 
 def summarize_policies(data):
-    """Each policy's per-task success pooled over its seeds, its mean, its train seconds; the seeds
-    every policy has run; the policies ranked by mean success."""
+    """Each policy's per-task success pooled over its seeds, its mean with the 95% t-interval across
+    its runs (`run_interval`, from two runs on), its train seconds; the seeds every policy has run;
+    FDP − each other policy paired by seed on those seeds (`paired_difference`); the policies ranked
+    by mean success."""
     for row in data["policies"].values():
         if not row["per_seed"]:
             continue
@@ -67,16 +70,29 @@ def summarize_policies(data):
         row["params"], row["width"] = first["params"], first["width"]
         row["tasks"] = pooled([r["tasks"] for r in row["per_seed"]])
         row["mean_success"] = float(np.mean([r["mean_success"] for r in row["per_seed"]]))
+        if len(row["per_seed"]) >= 2:
+            row["across_runs"] = run_interval([r["mean_success"] for r in row["per_seed"]])
         row["train_seconds_mean"] = float(np.mean([r["train_seconds"] for r in row["per_seed"]]))
         row["train_seconds_max"] = float(np.max([r["train_seconds"] for r in row["per_seed"]]))
     done = [{r["seed"] for r in row["per_seed"]} for row in data["policies"].values()]
     data["seeds_run"] = sorted(set.intersection(*done)) if done else []
+    means = {k: {r["seed"]: r["mean_success"] for r in row["per_seed"]} for k, row in data["policies"].items()}
+    if "fdp" in means and len(data["seeds_run"]) >= 2:
+        data["paired"] = {f"fdp - {k}": paired_difference([means["fdp"][s] for s in data["seeds_run"]],
+                                                          [means[k][s] for s in data["seeds_run"]])
+                          for k in means if k != "fdp"}
     data["ranking_by_mean_success"] = sorted([k for k, r in data["policies"].items() if r["per_seed"]],
                                              key=lambda k: -data["policies"][k]["mean_success"])
 
 
 def lines(data):
-    """The command's summary: a line per policy."""
-    return [f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}  "
-            + "  ".join(f"{t} {v['success_rate']:.2f}" for t, v in row["tasks"].items())
-            for kind, row in data["policies"].items() if row["per_seed"]]
+    """The command's summary: a line per policy, then FDP − each other policy paired by seed."""
+    def spread(r):
+        return f" [{r['low']:.3f}, {r['high']:.3f}] over {r['runs']} runs" if r else ""
+
+    return [f"{kind:5s} params {row['params']:>8d}  mean success {row['mean_success']:.3f}"
+            f"{spread(row.get('across_runs'))}  " + "  ".join(f"{t} {v['success_rate']:.2f}"
+                                                              for t, v in row["tasks"].items())
+            for kind, row in data["policies"].items() if row["per_seed"]] + [
+        f"{pair}: {d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}] paired by seed"
+        for pair, d in data.get("paired", {}).items()]
