@@ -1,6 +1,8 @@
 """Training modes (fdp_lite.train.TRAIN_MODES): what "auto" picks, that every mode trains on the
 same random draws as fp32, a compiler failure falls back with a warning, bad input is refused;
 and the bench's loop-of-K FDP agrees with the batched one."""
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -94,13 +96,24 @@ def test_an_error_of_the_first_step_is_raised_as_it_is_when_nothing_compiles(mod
 
 
 def test_bench_times_one_adaptation_run_per_setting(tmp_path, monkeypatch):
-    """bench --adapt: each row trains once from the committed seed-0 checkpoint, at that row's settings."""
+    """bench --adapt: each row of the suite's own settings (and the gated module with every component
+    copied) is adapted once from the committed seed-0 checkpoint, at that row's steps and lr."""
+    from fdp_lite import pipeline
     from fdp_lite.envs import suite
 
+    calls = []
+
+    def adapt(ckpt, strategy, budget, progress, settings, copy, old_demos, out):
+        calls.append((Path(ckpt).name, strategy, copy, settings.steps, settings.lr, settings.demos))
+        return {"steps": settings.steps, "lr": settings.lr, "train_seconds": float(len(calls))}
+
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path))
-    r = bench.adapt_training("arm", "fast", rows=["fdp/new_module_gated_all"], old_demos=1)
-    assert list(r["rows"]) == ["fdp/new_module_gated_all"] and r["demos_per_task"] == max(
-        suite("arm").adaptation["fast"]["demos"])
-    assert r["rows"]["fdp/new_module_gated_all"]["steps"] == suite("arm").adapt_settings("fast", 1).steps
-    assert r["max_train_seconds"] == max(row["train_seconds"] for row in r["rows"].values()) > 0
-    assert (tmp_path / "bench" / "arm_fdp_new_module_gated.pt").exists()
+    monkeypatch.setattr(pipeline, "adapt_policy", adapt)
+    r = bench.adapt_training("metaworld")
+    own = suite("metaworld").adapt_own["course"]
+    assert list(r["rows"]) == [*own, "fdp/new_module_gated_all"] and r["demos_per_task"] == 10
+    for (name, setting), call in zip(own.items(), calls):
+        assert call == (f"{name.split('/')[0]}_s0.pt", name.split("/")[1], "most_used", setting["steps"],
+                        setting["lr"], 10)
+    assert calls[-1][1:3] == ("new_module_gated", "all") and calls[-1][3] == own["fdp/new_module_gated"]["steps"]
+    assert r["max_train_seconds"] == len(calls)
