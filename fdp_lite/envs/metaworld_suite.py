@@ -199,13 +199,14 @@ ADAPT_BUDGET = {
 # The strategies that keep the old skills (fdp_lite.adapt.RETAINED) first ran untuned on MetaWorld
 # (declared before their first MetaWorld result): λ = 1 (fdp_lite.pipeline.RETENTION) and the course
 # row above, reading 25 demonstrations per old task. Then `reproduce metaworld-retention-tuning` chose
-# λ on validation seeds (data/results/metaworld_retention_tuning.json; the mean of the new and the old
-# tasks): anchored λ = 0.1 (new 0.90, old 0.97; λ 1: 0.75, 0.97), gated λ = 0.1 (new 0.90, old 0.98;
-# λ 1: 0.85, 0.98). Then `reproduce metaworld-adapt-tuning` gave each its own steps and learning rate
+# λ on validation seeds (data/results/metaworld_retention_tuning.json, remade on the version-3
+# demonstrations; the mean of the new and the old tasks): anchored λ = 0.1 (new 0.91, old 0.97; λ 1:
+# 0.75, 1.00), gated λ = 1 (new 0.93, old 0.98; λ 0.1: 0.84, 0.98; λ 10 ties λ 1 and the smaller
+# wins). Then `reproduce metaworld-adapt-tuning` gave each its own steps and learning rate
 # (data/results/metaworld_adapt_tuning.json: the best mean of new-task and old-task success on
 # validation seeds among 1000 steps at lr 1e-3 or 3e-3 and 2000 steps at 1e-3, one run each, training
 # at most 2 minutes; the gated module with every component copied takes the gated module's).
-RETENTION = {"new_module_anchored": 0.1, "new_module_gated": 0.1}
+RETENTION = {"new_module_anchored": 0.1, "new_module_gated": 1.0}
 ADAPT_OWN = {"course": {"fdp/new_module_anchored": dict(steps=1000, lr=3e-3),
                         "fdp/new_module_gated": dict(steps=2000, lr=1e-3),
                         "fdp/full_distill": dict(steps=1000, lr=3e-3), "dp/full_distill": dict(steps=1000, lr=1e-3),
