@@ -573,11 +573,15 @@ def test_every_committed_table_is_resumed_by_this_code(tmp_path, monkeypatch):
 
 
 def test_each_suites_own_adaptation_settings_are_its_committed_tuning_choice():
-    """Suite.adapt_own holds what `reproduce <suite>-adapt-tuning` chose for each retaining strategy."""
+    """Suite.adapt_budget's course row and Suite.adapt_own hold what `reproduce <suite>-adapt-tuning` chose:
+    the shared steps and lr, and each retaining strategy's own."""
     from fdp_lite.envs import suite
 
     for name in ("arm", "metaworld"):
-        chosen = json.loads(Path(f"data/results/{name}_adapt_tuning.json").read_text())["choice_by_strategy"]
+        tuning = json.loads(Path(f"data/results/{name}_adapt_tuning.json").read_text())
+        row = suite(name).adapt_budget["course"]
+        assert {"steps": row["steps"], "lr": row["lr"]} == tuning["choice"], name
+        chosen = tuning["choice_by_strategy"]
         own = suite(name).adapt_own["course"]
         assert set(own) == set(chosen), name
         for strategy, c in chosen.items():

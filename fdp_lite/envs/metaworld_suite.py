@@ -188,12 +188,14 @@ BUDGET = {
     "course": dict(demos=25, steps=12000, batch=128, eval_episodes=40, val_points=16),
     "full": dict(demos=25, steps=50000, batch=256, eval_episodes=40, val_points=25),
 }
-# The course row is the arm suite's choice; `reproduce metaworld-adapt-tuning` on MetaWorld's validation seeds
-# (data/results/metaworld_adapt_tuning.json) picked the same: 1000 steps at lr 1e-3 (mean new-task success
-# 0.958 over FDP new module, FDP full, DP full; 3000 steps at 1e-3: 0.929; at 1e-4: 0.746 and 0.850).
+# The course row is what `reproduce metaworld-adapt-tuning` chose on MetaWorld's validation seeds
+# (data/results/metaworld_adapt_tuning.json, remade on the version-3 demonstrations; its rule: the best mean
+# new-task success over FDP new module, FDP full, DP full): 3000 steps at lr 1e-3 (0.958; 1000 steps at 1e-3:
+# 0.946, at 1e-4: 0.825 and 0.925), one run per setting, so a weak choice. Version 2 had chosen the arm's
+# 1000 steps at lr 1e-3.
 ADAPT_BUDGET = {
     "fast": dict(steps=20, batch=32, lr=1e-3, val_points=2),
-    "course": dict(steps=1000, batch=128, lr=1e-3, val_points=10),
+    "course": dict(steps=3000, batch=128, lr=1e-3, val_points=10),
     "full": dict(steps=3000, batch=256, lr=1e-3, val_points=20),
 }
 # The strategies that keep the old skills (fdp_lite.adapt.RETAINED) first ran untuned on MetaWorld
@@ -203,14 +205,14 @@ ADAPT_BUDGET = {
 # demonstrations; the mean of the new and the old tasks): anchored λ = 0.1 (new 0.91, old 0.97; λ 1:
 # 0.75, 1.00), gated λ = 1 (new 0.93, old 0.98; λ 0.1: 0.84, 0.98; λ 10 ties λ 1 and the smaller
 # wins). Then `reproduce metaworld-adapt-tuning` gave each its own steps and learning rate
-# (data/results/metaworld_adapt_tuning.json: the best mean of new-task and old-task success on
+# (data/results/metaworld_adapt_tuning.json, version 3: the best mean of new-task and old-task success on
 # validation seeds among 1000 steps at lr 1e-3 or 3e-3 and 2000 steps at 1e-3, one run each, training
 # at most 2 minutes; the gated module with every component copied takes the gated module's).
 RETENTION = {"new_module_anchored": 0.1, "new_module_gated": 1.0}
 ADAPT_OWN = {"course": {"fdp/new_module_anchored": dict(steps=1000, lr=3e-3),
                         "fdp/new_module_gated": dict(steps=2000, lr=1e-3),
-                        "fdp/full_distill": dict(steps=1000, lr=3e-3), "dp/full_distill": dict(steps=1000, lr=1e-3),
-                        "fdp/full_replay": dict(steps=1000, lr=3e-3), "dp/full_replay": dict(steps=1000, lr=1e-3)}}
+                        "fdp/full_distill": dict(steps=1000, lr=3e-3), "dp/full_distill": dict(steps=1000, lr=3e-3),
+                        "fdp/full_replay": dict(steps=1000, lr=3e-3), "dp/full_replay": dict(steps=1000, lr=3e-3)}}
 # the adaptation study: the paper's 10 demonstrations and 60 episodes per new task; the old tasks'
 # forgetting, beyond the paper, on 20
 ADAPTATION = {"fast": dict(demos=(3,), episodes=3, old_episodes=2),

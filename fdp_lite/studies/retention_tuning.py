@@ -4,7 +4,8 @@ held on old-task observations, fdp_lite.adapt.Anchored) and "new_module_gated" (
 there and 1 on the new tasks, fdp_lite.adapt.Gated).
 
 Declared before its first result: seed 0's pretrained FDP of the suite's multitask table, adapted to the
-held-out tasks with 10 demonstrations per new task at the suite's adaptation budget row, λ in
+held-out tasks with 10 demonstrations per new task at the suite's adaptation budget row (at the course
+budget ROW: the 1000 steps at lr 1e-3 both suites' row had when this study ran), λ in
 RETENTIONS[strategy] (anchored λ = 0 is plain "new_module" with the same data pipeline; the gated rows
 were added after the anchored ones had run, declared before their own first result), the retention
 term reading the observations of OLD_DEMOS demonstrations per old task; scored on validation seeds
@@ -21,6 +22,8 @@ from .adaptation import pretrained_checkpoint, run_entries, same, summarize_row
 from .jobs import AdaptJob
 
 RETENTIONS = {"new_module_anchored": (0.0, 0.1, 1.0, 10.0), "new_module_gated": (0.1, 1.0, 10.0)}
+# the course budget's steps and lr, pinned when MetaWorld's course row moved to 3000 steps after this study had run
+ROW = {"course": dict(steps=1000, lr=1e-3)}
 SHORT = {"new_module_anchored": "anchored", "new_module_gated": "gated"}  # checkpoint names
 STUDY = {"demos": 10, "episodes": 20, "old_episodes": 10, "old_demos": OLD_DEMOS}
 FAST = dict(demos=3, episodes=2, old_episodes=1, old_demos=2)
@@ -31,7 +34,7 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
     suite, experiment, table, pretrained, new_tasks, old_tasks = start("retention-tuning", suite, budget, out,
                                                                        pretrained, overwrite)
     study = {**STUDY, **(FAST if budget == "fast" else {})}
-    settings = suite.adapt_settings(budget, study["demos"])
+    settings = suite.adapt_settings(budget, study["demos"], **ROW.get(budget, {}))
     data = table.header(
         experiment=f"{experiment}: the retention weight of FDP's retaining new modules (anchored, gated), on "
                    f"validation seeds",
