@@ -297,8 +297,8 @@ def run(repeats=30, train_repeats=8, seed=0, width=None, arm=True, train_modes=F
 
 def adapt_training(suite_name="arm", budget="course", demos=None, rows=None, old_demos=None, progress=False):
     """Seconds of training of one adaptation run per row "<kind>/<strategy>" (default: every setting of
-    the suite's own at `budget`, `Suite.adapt_own`, the longest ones, and FDP's gated module with every
-    component copied), each run alone in this process, one after another, from the seed-0 checkpoint
+    the suite's own at `budget`, `Suite.adapt_own`, FDP's gated module with every component copied, and
+    the longest of the rest: SDP's and MoDE's `full_distill` at the shared row), each run alone in this process, one after another, from the seed-0 checkpoint
     of the suite's committed multitask table, with `demos` per new task (default the most the
     adaptation study uses). Run it on one torch thread for the figure of one core."""
     from .paths import REPO, build_dir
@@ -307,7 +307,10 @@ def adapt_training(suite_name="arm", budget="course", demos=None, rows=None, old
 
     s = suite(suite_name)
     demos = demos or max(s.adaptation[budget]["demos"])
-    rows = list(rows or [*(s.adapt_own or {}).get(budget, {}), "fdp/new_module_gated_all"])
+    own = (s.adapt_own or {}).get(budget, {})
+    # the longest runs without a setting of their own: SDP's and MoDE's full fine-tuning with distillation
+    longest = [f"{kind}/full_distill" for kind in ("sdp", "mode") if f"{kind}/full_distill" not in own]
+    rows = list(rows or [*own, "fdp/new_module_gated_all", *longest])
     out = {"suite": s.name, "budget": budget, "demos_per_task": demos, "threads": torch.get_num_threads(), "rows": {}}
     for name in rows:
         kind, strategy = name.split("/")

@@ -111,9 +111,15 @@ def test_bench_times_one_adaptation_run_per_setting(tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "adapt_policy", adapt)
     r = bench.adapt_training("metaworld")
     own = suite("metaworld").adapt_own["course"]
-    assert list(r["rows"]) == [*own, "fdp/new_module_gated_all"] and r["demos_per_task"] == 10
+    longest = ["sdp/full_distill", "mode/full_distill"]
+    assert list(r["rows"]) == [*own, "fdp/new_module_gated_all", *longest] and r["demos_per_task"] == 10
     for (name, setting), call in zip(own.items(), calls):
         assert call == (f"{name.split('/')[0]}_s0.pt", name.split("/")[1], "most_used", setting["steps"],
                         setting["lr"], 10)
-    assert calls[-1][1:3] == ("new_module_gated", "all") and calls[-1][3] == own["fdp/new_module_gated"]["steps"]
+    gated_all = calls[len(own)]
+    assert gated_all[1:3] == ("new_module_gated", "all") and gated_all[3] == own["fdp/new_module_gated"]["steps"]
+    shared = suite("metaworld").adapt_budget["course"]
+    assert [c[:2] + c[3:5] for c in calls[-2:]] == [
+        ("sdp_s0.pt", "full_distill", shared["steps"], shared["lr"]), ("mode_s0.pt", "full_distill", shared["steps"],
+                                                                        shared["lr"])]
     assert r["max_train_seconds"] == len(calls)
