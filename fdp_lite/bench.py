@@ -298,9 +298,10 @@ def run(repeats=30, train_repeats=8, seed=0, width=None, arm=True, train_modes=F
 def adapt_training(suite_name="arm", budget="course", demos=None, rows=None, old_demos=None, progress=False):
     """Seconds of training of one adaptation run per row "<kind>/<strategy>" (default: every setting of
     the suite's own at `budget`, `Suite.adapt_own`, FDP's gated module with every component copied, and
-    the longest of the rest: SDP's and MoDE's `full_distill` at the shared row), each run alone in this process, one after another, from the seed-0 checkpoint
-    of the suite's committed multitask table, with `demos` per new task (default the most the
-    adaptation study uses). Run it on one torch thread for the figure of one core."""
+    the longest of the rest: SDP's and MoDE's `full_distill` at the shared row), each run alone in this
+    process, one after another, from the seed-0 checkpoint of the suite's committed multitask table,
+    with `demos` per new task (default the most the adaptation study uses). Run it on one torch thread
+    for the figure of one core."""
     from .paths import REPO, build_dir
     from .pipeline import OLD_DEMOS, adapt_policy
     from .studies.table import results_checkpoint

@@ -92,7 +92,7 @@ def build_parser():
                    help="also time the compiled training mode (compiles each policy first: about a minute)")
     p.add_argument("--adapt", choices=SUITES, default=None,
                    help="instead: the training seconds of one adaptation run at each of that suite's own course "
-                        "settings and of its longest shared ones, one run at a time (minutes; --threads 1 for one core)")
+                        "settings and its longest shared ones, one at a time (minutes; --threads 1 for one core)")
     add_threads(p)
     p = sub.add_parser("tasks", help="list the arm tasks with their split and sizes")
     p.add_argument("--json", action="store_true")
