@@ -13,7 +13,8 @@ A setting whose training took over MAX_TRAIN_SECONDS (the course's bound on one 
 one core) is not eligible: a rule added after the first results, when FDP's full_distill at 2000
 steps took 164 s. OWN drops the shared grid's lr 1e-4 (last or near it for every strategy there) and 3000 steps (the
 full fine-tunings with an old batch beside the new one would train for over 2 minutes), and adds
-lr 3e-3 and 2000 steps.
+lr 3e-3 and 2000 steps. OWN_EXTRA gives OWN's grid to rows the shared setting trains for too long on a
+suite (MetaWorld's SDP and MoDE full_distill at its 3000 steps).
 """
 from pathlib import Path
 
@@ -39,6 +40,10 @@ OWN = {"strategies": (("fdp", "new_module_anchored"), ("fdp", "new_module_gated"
                       ("dp", "full_distill"), ("fdp", "full_replay"), ("dp", "full_replay")),
        "settings": [dict(steps=1000, lr=1e-3), dict(steps=1000, lr=3e-3), dict(steps=2000, lr=1e-3)]}
 OWN_FAST = dict(settings=[dict(steps=10, lr=1e-3), dict(steps=20, lr=1e-3)])
+# rows a suite's shared setting trains for over MAX_TRAIN_SECONDS on one core, given OWN's grid too
+# (added after MetaWorld's shared row moved to 3000 steps: SDP's and MoDE's full_distill took 143 s
+# there alone on one core, `bench --adapt metaworld`; declared before their own first result)
+OWN_EXTRA = {"metaworld": (("sdp", "full_distill"), ("mode", "full_distill"))}
 
 
 
@@ -69,7 +74,7 @@ def reproduce(budget="course", out=None, suite="arm", pretrained=None, jobs_at_o
     jobs = {}
     own = OWN["settings"] if budget != "fast" else OWN_FAST["settings"]
     grid = [(kind, strategy, study["settings"]) for kind, strategy in study["strategies"]] + [
-        (kind, strategy, own) for kind, strategy in OWN["strategies"]]
+        (kind, strategy, own) for kind, strategy in OWN["strategies"] + OWN_EXTRA.get(suite.name, ())]
     for kind, strategy, settings in grid:
         ckpt = pretrained_checkpoint(pretrained, kind, 0, suite)
         retention = suite.retention_of(strategy, RETENTION) if strategy in RETAINED else None
