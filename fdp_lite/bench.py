@@ -319,8 +319,9 @@ def adapt_training(suite_name="arm", budget="course", demos=None, rows=None, old
         strategy = "new_module_gated" if copy == "all" else strategy
         settings = s.adapt_settings(budget, demos, kind, strategy)
         ckpt = results_checkpoint(REPO / f"data/results/{s.name}_multitask.json", kind, 0)
+        path = build_dir("bench") / f"{s.name}_{name.replace('/', '_')}.pt"  # one file per row
         log = adapt_policy(ckpt, strategy, budget=budget, progress=progress, settings=settings, copy=copy,
-                           old_demos=old_demos or OLD_DEMOS, out=build_dir("bench") / f"{s.name}_{kind}_{strategy}.pt")
+                           old_demos=old_demos or OLD_DEMOS, out=path)
         out["rows"][name] = {"steps": log["steps"], "lr": log["lr"], "train_seconds": log["train_seconds"]}
     out["max_train_seconds"] = max(r["train_seconds"] for r in out["rows"].values())
     return out

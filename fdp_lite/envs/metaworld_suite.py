@@ -212,7 +212,9 @@ RETENTION = {"new_module_anchored": 0.1, "new_module_gated": 1.0}
 ADAPT_OWN = {"course": {"fdp/new_module_anchored": dict(steps=1000, lr=3e-3),
                         "fdp/new_module_gated": dict(steps=2000, lr=1e-3),
                         "fdp/full_distill": dict(steps=1000, lr=3e-3), "dp/full_distill": dict(steps=1000, lr=3e-3),
-                        "fdp/full_replay": dict(steps=1000, lr=3e-3), "dp/full_replay": dict(steps=1000, lr=3e-3)}}
+                        "fdp/full_replay": dict(steps=1000, lr=3e-3), "dp/full_replay": dict(steps=1000, lr=3e-3),
+                        # trained too long at the shared 3000 steps (adapt_tuning.OWN_EXTRA), tuned the same way
+                        "sdp/full_distill": dict(steps=1000, lr=1e-3), "mode/full_distill": dict(steps=2000, lr=1e-3)}}
 # the adaptation study: the paper's 10 demonstrations and 60 episodes per new task; the old tasks'
 # forgetting, beyond the paper, on 20
 ADAPTATION = {"fast": dict(demos=(3,), episodes=3, old_episodes=2),
