@@ -238,7 +238,9 @@ def bench_command(args):
 
     torch.set_num_threads(args.threads)
     if args.adapt:
-        result = bench.adapt_training(args.adapt)
+        from .studies.adapt_bench import adapt_training
+
+        result = adapt_training(args.adapt)
         print(json.dumps(result, indent=2 if args.json else None))
         return 0
     result = bench.run(repeats=args.repeats, width=args.width, arm=not args.no_arm, train_modes=args.train_modes)

@@ -155,13 +155,14 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     assert len(again) == 2 * len(adaptation.REPEATED) and all(str(j.out).endswith("_r1.pt") for j in again)
     # a table holding seed 0's first runs of two rows: those are kept, their second runs still planned
     scores = {"tasks": {t: {"successes": 1, "episodes": 2, "success_rate": 0.5} for t in ("door-close", "x")}}
-    entry = {"seed": 0, "pretrained_checkpoint": repo_relative(ckpt), "steps": 1000, "batch": 128, "lr": 1e-3,
-             "new": scores, "old": scores, "demos_version": 3}
+    shared = suite("metaworld").adapt_budget["course"]
+    entry = {"seed": 0, "pretrained_checkpoint": repo_relative(ckpt), "steps": shared["steps"], "batch": 128,
+             "lr": shared["lr"], "new": scores, "old": scores, "demos_version": 3}
     kept = {"fdp/full/10": {"per_seed": [entry]},
             "dp/full/10": {"per_seed": [{**entry, "demos_version": 2}]},  # scored on the demonstrations before v3
             "fdp/new_module_paper/10": {"per_seed": [{**entry, "copy": "random"}]},
             "fdp/new_module_gated_all/10": {"per_seed": [{**entry, "old_data": {"retention": 0.1}}]},  # not "all"
-            "fdp/new_module_anchored/10": {"per_seed": [{**entry, "lr": 3e-3, "old_data": {  # its own setting
+            "fdp/new_module_anchored/10": {"per_seed": [{**entry, "steps": 1000, "lr": 3e-3, "old_data": {  # its own
                 "retention": suite("metaworld").retention_of("new_module_anchored")}}]}}
     out = tmp_path / "results" / "kept.json"
     out.write_text(json.dumps({"experiment_id": "metaworld-adaptation", "budget": "course", "rows": kept}))
@@ -175,7 +176,8 @@ def test_metaworld_adaptation_plans_every_strategy(tmp_path, monkeypatch):
     assert {j.settings.demos for j in adapted} == {10} and {j.episodes for j in planned.values()} == {60}
     assert {j.old_episodes for j in planned.values()} == {20}
     own = {(k[0], k[1]): (j.settings.steps, j.settings.lr) for k, j in planned.items() if k[1] != "pretrained"}
-    assert own[("dp", "full")] == (1000, 1e-3) and own[("fdp", "new_module_gated")] == (2000, 1e-3)  # Suite.adapt_own
+    assert own[("dp", "full")] == (shared["steps"], shared["lr"])  # the shared row, and Suite.adapt_own:
+    assert own[("fdp", "new_module_gated")] == (2000, 1e-3) and own[("mode", "full_distill")] == (2000, 1e-3)
     assert own[("fdp", "new_module_gated_all")] == own[("fdp", "new_module_gated")]
     assert {j.new_tasks for j in planned.values()} == {("door-close", "drawer-close", "disassemble", "window-open")}
     with pytest.raises(FileNotFoundError, match=r"reproduce metaworld-multitask --seeds 3"):

@@ -93,7 +93,7 @@ def test_settings_are_validated_where_they_are_built():
         suite("arm").adapt_settings("fast", 3, lr=0)
     s = suite("arm").train_settings("course", steps=8000)
     assert (s.demos, s.steps, s.batch, s.lr, s.mode) == (200, 8000, 128, 1e-3, "auto")
-    assert suite("metaworld").adapt_settings("course", 10) == TrainSettings(10, 1000, 128, 1e-3, 10)
+    assert suite("metaworld").adapt_settings("course", 10) == TrainSettings(10, 3000, 128, 1e-3, 10)
     with pytest.raises(ValueError, match=r"budget: got 'huge', expected one of fast, course, full$"):
         suite("arm").adapt_settings("huge", 10, "fdp", "new_module_gated")
     # a strategy's own setting (chosen by the adapt tuning) at the course budget, the shared row elsewhere

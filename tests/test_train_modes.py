@@ -96,10 +96,11 @@ def test_an_error_of_the_first_step_is_raised_as_it_is_when_nothing_compiles(mod
 
 
 def test_bench_times_one_adaptation_run_per_setting(tmp_path, monkeypatch):
-    """bench --adapt: each row of the suite's own settings (and the gated module with every component
-    copied) is adapted once from the committed seed-0 checkpoint, at that row's steps and lr."""
-    from fdp_lite import pipeline
+    """bench --adapt: each row of the suite's own settings, the gated module with every component copied,
+    and SDP's and MoDE's full_distill where they have no setting of their own (at the shared row), each
+    adapted once from the committed seed-0 checkpoint, at that row's steps and lr."""
     from fdp_lite.envs import suite
+    from fdp_lite.studies import adapt_bench
 
     calls = []
 
@@ -108,18 +109,19 @@ def test_bench_times_one_adaptation_run_per_setting(tmp_path, monkeypatch):
         return {"steps": settings.steps, "lr": settings.lr, "train_seconds": float(len(calls))}
 
     monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path))
-    monkeypatch.setattr(pipeline, "adapt_policy", adapt)
-    r = bench.adapt_training("metaworld")
-    own = suite("metaworld").adapt_own["course"]
-    longest = ["sdp/full_distill", "mode/full_distill"]
-    assert list(r["rows"]) == [*own, "fdp/new_module_gated_all", *longest] and r["demos_per_task"] == 10
-    for (name, setting), call in zip(own.items(), calls):
-        assert call == (f"{name.split('/')[0]}_s0.pt", name.split("/")[1], "most_used", setting["steps"],
-                        setting["lr"], 10)
-    gated_all = calls[len(own)]
-    assert gated_all[1:3] == ("new_module_gated", "all") and gated_all[3] == own["fdp/new_module_gated"]["steps"]
-    shared = suite("metaworld").adapt_budget["course"]
-    assert [c[:2] + c[3:5] for c in calls[-2:]] == [
-        ("sdp_s0.pt", "full_distill", shared["steps"], shared["lr"]), ("mode_s0.pt", "full_distill", shared["steps"],
-                                                                        shared["lr"])]
-    assert r["max_train_seconds"] == len(calls)
+    monkeypatch.setattr(adapt_bench, "adapt_policy", adapt)
+    for name, demos in (("metaworld", 10), ("arm", 100)):
+        calls.clear()
+        r = adapt_bench.adapt_training(name)
+        own, shared = suite(name).adapt_own["course"], suite(name).adapt_budget["course"]
+        longest = [k for k in ("sdp/full_distill", "mode/full_distill") if k not in own]
+        assert list(r["rows"]) == [*own, "fdp/new_module_gated_all", *longest] and r["demos_per_task"] == demos
+        for (row, setting), call in zip(own.items(), calls):
+            assert call == (f"{row.split('/')[0]}_s0.pt", row.split("/")[1], "most_used", setting["steps"],
+                            setting["lr"], demos)
+        gated_all = calls[len(own)]
+        assert gated_all[1:3] == ("new_module_gated", "all") and gated_all[3] == own["fdp/new_module_gated"]["steps"]
+        assert [c[1:2] + c[3:5] for c in calls[len(own) + 1:]] == [
+            ("full_distill", shared["steps"], shared["lr"])] * len(longest)
+        assert r["max_train_seconds"] == len(calls)
+    assert longest  # the arm's SDP and MoDE full_distill run at the shared row
