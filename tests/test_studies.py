@@ -306,6 +306,11 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
     planned.clear()
     again = regimes.reproduce("fast", 2, out, "arm", names, progress=False)
     assert not planned and again["regimes"] == table["regimes"]
+    more = regimes.reproduce("fast", 2, out, "arm", ["25 demos"], progress=False)  # a part: the others kept
+    assert {r for r, k, seed in planned} == {"25 demos"}
+    assert list(more["regimes"]) == ["10 demos", "25 demos", "250k parameters", "6 tasks", "one mode"]
+    assert all(more["regimes"][r] == table["regimes"][r] for r in names)
+    planned.clear()
     # the base regime keeps the multitask table's FDP and DP runs where they are its runs
     arm = suite("arm")
     runs = {k: {"per_seed": [{"seed": s, "mean_success": 0.9, "tasks": {}, "params": 7, "train_seconds": 1.0}

@@ -12,7 +12,8 @@ Declared here before the first result, with the metrics (METRICS), and every reg
 - Every run: the suite's recipe and its course budget row but for the regime's change, scored on
   EPISODES episodes per task from env seeds EVAL_SEED + 1000 * seed .. (never the validation seeds),
   as `reproduce <suite>-multitask` scores its runs.
-- Resumable: an entry already in the table with this job's settings is kept, not re-run; seed 0's
+- Resumable: an entry already in the table with this job's settings is kept, not re-run (so are the
+  entries of regimes a run with `--regimes` leaves out); seed 0's
   checkpoints are committed beside the table, the others stay under build/.
 """
 from pathlib import Path
@@ -142,13 +143,15 @@ def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None,
         command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --seeds {seeds} --out "
                            f"{table.path}",
         budget_settings=suite.budget[budget], policy_settings=POLICY, recipe=suite.recipe.to_dict(),
-        regimes_declared={r: REGIMES[suite.name][r] for r in names}, kinds=KINDS, metrics=METRICS,
+        regimes_declared=REGIMES[suite.name], kinds=KINDS, metrics=METRICS,
         eval_seeds=f"env seeds {EVAL_SEED} + 1000 * seed .. + {episodes - 1} per task", seeds_requested=seeds,
         regimes={})
     old = table.old.get("regimes", {})
     jobs = {}
     multitask = Path(pretrained) if pretrained else REPO / f"data/results/{suite.name}_multitask.json"
-    for regime in names:
+    for regime in REGIMES[suite.name]:  # every declared regime: the ones not run now keep their entries
+        if regime not in names and regime not in old:
+            continue
         tasks, recipe, settings = plan(suite, budget, regime)
         reused = multitask_runs(multitask, f"{suite.name}-multitask", budget, suite, tasks, recipe, settings,
                                 episodes) if not REGIMES[suite.name][regime] else {}
@@ -168,7 +171,7 @@ def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None,
                         and demos_version(e) == suite.demos_version]
                 if kept or (kind, seed) in reused:
                     row["per_seed"].append(kept[0] if kept else reused[(kind, seed)])
-                else:
+                elif regime in names:
                     jobs[(regime, kind, seed)] = job
     if progress:
         kept = sum(len(row["per_seed"]) for r in data["regimes"].values() for row in r["rows"].values())
