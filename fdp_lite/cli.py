@@ -8,6 +8,7 @@ bad argument. Commands that need torch, the environments (dm_control, MetaWorld)
 """
 import argparse
 import json
+import shlex
 import sys
 
 from .budget import BUDGETS, DEFAULT
@@ -165,7 +166,9 @@ def build_parser():
     p.add_argument("--seeds", type=at_least(1), default=None,
                    help="training seeds (default the study's: 3; arm-regimes and metaworld-regimes 5)")
     p.add_argument("--regimes", default=None, help="arm-regimes, metaworld-regimes: the regimes to run, comma-"
-                                                   "separated (default every one, in the declared order)")
+                                                   "separated (default every one, in the declared order); "
+                                                   "arm-regime-components: the one regime (default the one where "
+                                                   "FDP and DP separate most)")
     p.add_argument("--out", default=None, help="the results JSON (default, dashes as underscores: at the course "
                                                  "budget the committed data/results/<experiment>.json, at the "
                                                  "others build/results/<experiment>.json); a file there from "
@@ -174,7 +177,9 @@ def build_parser():
                    help="start a new table at --out even when the file there holds other results (they are lost)")
     p.add_argument("--pretrained", default=None, help="arm-adaptation, arm-adapt-tuning, arm-components, arm-demos, "
                                                       "metaworld-adaptation: the multitask results they start from "
-                                                      "or reuse (default data/results/<suite>_multitask.json)")
+                                                      "or reuse (default data/results/<suite>_multitask.json); "
+                                                      "arm-regime-components: the regimes results (default "
+                                                      "data/results/arm_regimes.json)")
     p.add_argument("--jobs", type=at_least(1), default=2, help="(policy, seed) jobs run at once, one CPU thread each")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="where the jobs run: local processes (default), or a Ray cluster (an optional install: "
@@ -433,7 +438,7 @@ def reproduce_command(args):
     from . import studies
 
     torch.set_num_threads(args.threads)
-    command = "python -m fdp_lite " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
+    command = "python -m fdp_lite " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
     out = args.out or (RESULTS[args.experiment] if args.budget == "course" else None)  # None: build/results/
     options = {"seeds": args.seeds} if args.seeds is not None else {}
     if args.regimes is not None:

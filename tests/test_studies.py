@@ -336,6 +336,48 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
               str(tmp_path / "mw.json")])
 
 
+def test_regime_components_run_k_at_matched_parameters_in_the_separating_regime(tmp_path, monkeypatch):
+    """The regime is the one whose paired FDP - DP interval excludes 0 (largest |mean|); K = 4 is the
+    regimes table's FDP row; every other K is matched to its parameter count and paired with K = 4."""
+    def fake(jobs, on_result, *a, **k):
+        planned.update(jobs)
+        for (name, seed), job in jobs.items():
+            on_result((name, seed), {"seed": seed, "train_seconds": 1.0, "params": 7, "width": job.settings.width,
+                                     "eval": {"tasks": {}, "mean_success": 0.5 + 0.1 * seed}})
+
+    regime_components = studies.study("arm-regime-components")
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", fake)
+    arm = suite("arm")
+    tasks, recipe, settings = regimes.plan(arm, "fast", "25 demos")
+    four = [{"seed": s, "mean_success": 0.4 + 0.1 * s, "settings": settings.to_dict(), "params": 9, "width": 128,
+             "train_seconds": 1.0, "demos_version": arm.demos_version} for s in range(2)]
+    paired = {"25 demos": {"mean": 0.1, "low": 0.02, "high": 0.18}, "10 demos": {"mean": 0.3, "low": -0.1, "high": 0.7},
+              "one mode": {"mean": -0.05, "low": -0.08, "high": -0.02}}
+    rt = {"experiment_id": "arm-regimes", "budget": "fast",
+          "regimes": {n: {"paired": {"fdp - dp": d}, "rows": {"fdp": {"per_seed": four if n == "25 demos" else []}}}
+                      for n, d in paired.items()}}
+    assert regime_components.separating(rt) == "25 demos"  # 10 demos' interval holds 0
+    path = tmp_path / "rt.json"
+    path.write_text(json.dumps(rt))
+    table = regime_components.reproduce("fast", 2, tmp_path / "results" / "rc.json", pretrained=path, progress=False)
+    assert table["regime"] == "25 demos" and {n for n, seed in planned} == {"K=2", "K=3", "K=5", "K=6", "K=7"}
+    widths = {n: j.settings.width for (n, seed), j in planned.items()}
+    assert widths["K=2"] > 128 > widths["K=7"]  # fewer components, wider ones: the same count
+    for (n, seed), j in planned.items():
+        cfg = regimes.policy_config("fdp", dict(obs_dim=arm.obs_dim, action_dim=arm.action_spaces["joint"]), arm,
+                                    j.recipe, j.settings.width, j.settings.components)
+        count = regimes.make_policy("fdp", cfg).num_params()
+        assert abs(count - table["target_params"]) < 0.05 * table["target_params"]
+        assert j.settings.demos == settings.demos and j.eval_seed == regimes.EVAL_SEED + 1000 * seed
+    assert table["rows"]["K=4"]["per_seed"][1]["from"] == repo_relative(path)
+    assert table["rows"]["K=2"]["minus_k4"]["mean"] == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="no regime of the regimes table has a paired FDP - DP interval that excludes"):
+        regime_components.separating({"regimes": {"base": {"paired": {"fdp - dp": paired["10 demos"]}}}})
+    with pytest.raises(ValueError, match=r"regimes: got \['base', '6 tasks'\], expected one regime name"):
+        regime_components.reproduce("fast", 2, tmp_path / "x.json", regimes=["base", "6 tasks"], pretrained=path)
+
+
 def test_the_goal_check_tells_a_needed_entry_from_one_that_is_not(tmp_path, monkeypatch):
     """The regressor's held-out R² drops when an entry the action depends on is left out, not otherwise;
     the study marks a task determined when the drop is at most DROP."""

@@ -73,6 +73,19 @@ def test_errorbars_save_each_point_and_its_bars(build_in_tmp):
         plots.errorbars("bad", {"bad": {"x": float("nan"), "y": 0.0}})
 
 
+def test_curves_place_x_on_a_log_scale_and_save(build_in_tmp):
+    lines = {"FDP": [{"x": 10, "y": 0.5, "y_interval": (0.4, 0.6)}, {"x": 1000, "y": 0.9}],
+             "DP": [{"x": 100, "y": 0.7, "y_interval": (None, None)}]}
+    placed = plots.curve_layout(lines, log_x=True)
+    assert [p["px"] for p in placed["FDP"]] == [0.0, 1.0] and placed["DP"][0]["px"] == pytest.approx(0.5)
+    assert plots.curve_layout({"a": [{"x": 2, "y": 0}, {"x": 4, "y": 1}, {"x": 3, "y": 1}]})["a"][2]["px"] == 0.5
+    assert _rrd_ok(plots.curves("success vs demos", lines, log_x=True, x_name="demos").save())
+    with pytest.raises(ValueError, match=r"lines\['DP'\]: got x=0, y=0.7, expected finite numbers and x > 0"):
+        plots.curves("bad", {"DP": [{"x": 0, "y": 0.7}]}, log_x=True)
+    with pytest.raises(ValueError, match="expected a non-empty dict"):
+        plots.curves("bad", {"DP": []})
+
+
 def test_points2d_rejects_a_wrong_shape_naming_argument_given_and_expected():
     with pytest.raises(ValueError) as err:
         plots.points2d("bad", {"good": np.zeros((4, 2)), "oops": np.zeros((5, 3))})

@@ -24,7 +24,7 @@ EXPERIMENTS = {
     "arm-new-module-tuning": ("new_module_tuning", "arm"),
     "arm-regimes": ("regimes", "arm"), "metaworld-regimes": ("regimes", "metaworld"),
     "metaworld-goal-check": ("goal_check", "metaworld"), "arm-roles": ("roles", None),
-    "arm-robustness": ("robustness", None),
+    "arm-robustness": ("robustness", None), "arm-regime-components": ("regime_components", None),
 }
 # the committed table of each experiment (`reproduce`'s default --out)
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}

@@ -264,6 +264,46 @@ def errorbars(name, points):
     return fig
 
 
+def curves(name, lines, log_x=False, x_name="x"):
+    """Lines with interval bars, for a measured quantity against a setting (success against the
+    number of demonstrations, say): `lines` maps label -> a list of points {"x", "y", optional
+    "y_interval" (low, high)}. x is drawn from 0 to 1 across all points (on a log scale with `log_x`),
+    y as it is (success: 0 to 1); every point is labelled with its line, x and y, and every x value
+    is written under the axis, named `x_name`."""
+    placed = curve_layout(lines, log_x)
+    fig = _scatter_figure(name)
+    for i, (label, points) in enumerate(placed.items()):
+        colour, path = PALETTE[i % len(PALETTE)], _slug(label)
+        xy = [(p["px"], -p["y"]) for p in points]
+        fig.log(path, rr.Points2D(xy, radii=0.012, colors=[colour],
+                                  labels=[f"{label} {p['x']:g}: {p['y']:.2f}" for p in points]), static=True)
+        if len(xy) > 1:
+            fig.log(f"{path}/line", rr.LineStrips2D([xy], colors=[colour], radii=0.003), static=True)
+        bars = [[(p["px"], -p["y_interval"][0]), (p["px"], -p["y_interval"][1])] for p in points
+                if p.get("y_interval") and None not in p["y_interval"]]
+        if bars:
+            fig.log(f"{path}/interval", rr.LineStrips2D(bars, colors=[colour], radii=0.002), static=True)
+    ticks = sorted({(p["px"], p["x"]) for points in placed.values() for p in points})
+    fig.log("axis", rr.Points2D([(px, 0.08) for px, _ in ticks], radii=0.004, colors=[(90, 90, 90)],
+                                labels=[f"{x_name} {x:g}" for _, x in ticks]), static=True)
+    return fig
+
+
+def curve_layout(lines, log_x=False):
+    """`curves`' points, each with "px": its x mapped to 0..1 over every point (log10 with `log_x`)."""
+    if not isinstance(lines, dict) or not lines or not all(lines.values()):
+        raise ValueError(f"lines: got {lines!r:.80}, expected a non-empty dict label -> non-empty list of points")
+    for label, points in lines.items():
+        for p in points:
+            if not all(np.isfinite([p["x"], p["y"]])) or (log_x and p["x"] <= 0):
+                raise ValueError(f"lines[{label!r}]: got x={p['x']!r}, y={p['y']!r}, expected finite numbers"
+                                 + (" and x > 0 (log_x)" if log_x else ""))
+    scale = np.log10 if log_x else np.asarray
+    xs = [float(scale(p["x"])) for points in lines.values() for p in points]
+    lo, span = min(xs), (max(xs) - min(xs)) or 1.0
+    return {label: [{**p, "px": (float(scale(p["x"])) - lo) / span} for p in points] for label, points in lines.items()}
+
+
 def _scatter_figure(name):
     return Figure(name, blueprint=rrb.Blueprint(rrb.Spatial2DView(origin="/", name=str(name)), collapse_panels=True))
 
