@@ -299,6 +299,15 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
     assert {j.kind for (r, k, seed), j in planned.items() if k == "fdp_uniform"} == {"fdp"}
     assert str(planned[("one mode", "fdp", 0)].checkpoint).startswith(str(tmp_path / "checkpoints" / "arm_regimes"))
     r = table["regimes"]["10 demos"]
+    assert regimes.verdict(r["paired"]["fdp - dp"]) == "ahead" and regimes.verdict(
+        {"mean": 0.1, "low": -0.01, "high": 0.2}) == "tie" and regimes.verdict({"low": -0.2, "high": -0.1}) == "behind"
+    (dp,) = regimes.axis_points(table, "demos")["dp"]
+    assert dp["x"] == 3 and dp["y"] == pytest.approx(0.625) and dp["y_interval"][0] < 0.625 < dp["y_interval"][1]
+    assert [p["regime"] for p in regimes.axis_points(table, "params")["fdp"]] == ["250k parameters"]
+    rows, pairs = regimes.report_rows(table)
+    assert len(rows) == len(names) * len(regimes.KINDS) and rows[0]["mean success"] == "82.5%"
+    assert pairs[0] == {"regime": "10 demos", "pair": "FDP - DP", "runs": 2,
+                        "paired difference": "+20.0% [+20.0%, +20.0%]", "reads": "ahead"}
     assert r["rows"]["fdp"]["success"]["mean"] == pytest.approx(0.825) and r["rows"]["fdp"]["success"]["runs"] == 2
     assert r["paired"]["fdp - dp"]["mean"] == pytest.approx(0.2) and r["paired"]["fdp - dp"]["std"] == pytest.approx(0)
     assert r["paired"]["fdp - fdp_uniform"]["mean"] == pytest.approx(0.3)

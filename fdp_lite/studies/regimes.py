@@ -205,6 +205,57 @@ def summarize(data):
                 r["paired"][f"{a} - {b}"] = paired_difference([ra[s] for s in both], [rb[s] for s in both])
 
 
+def verdict(d):
+    """A paired difference read out: "ahead" / "behind" when its interval excludes 0, else "tie"."""
+    return "ahead" if d["low"] > 0 else "behind" if d["high"] < 0 else "tie"
+
+
+# the regimes along each axis of the study's picture, and the number each puts on the axis
+AXES = {"demos": ("demos", ("10 demos", "25 demos", "base")), "params": ("params", ("250k parameters",
+                                                                                    "400k parameters", "base"))}
+
+
+def axis_points(data, axis, kinds=tuple(KINDS)):
+    """{kind: [{"x", "y", "y_interval", "regime"}]} of a regimes table along `axis` ("demos": the
+    demonstrations per task; "params": each row's parameter count), for `plots.curves`: every
+    regime of the axis that the table has runs of."""
+    field, names = AXES[axis]
+    out = {}
+    for kind in kinds:
+        for name in names:
+            r = data.get("regimes", {}).get(name)
+            row = r and r["rows"].get(kind)
+            if row and row.get("success"):
+                s = row["success"]
+                x = r["settings"]["demos"] if field == "demos" else row["params"]
+                out.setdefault(kind, []).append({"x": x, "y": s["mean"], "y_interval": (s["low"], s["high"]),
+                                                 "regime": name})
+    return out
+
+
+ROW_NAMES = {"fdp": "FDP", "dp": "DP", "fdp_uniform": "FDP, router 1/K"}
+
+
+def report_rows(data):
+    """(rows, pairs) of a regimes table for `fdp_lite.report.table`: each row's mean success with
+    its 95% interval across runs, each pair's paired difference and how it reads (`verdict`)."""
+    rows, pairs = [], []
+    for name, r in data.get("regimes", {}).items():
+        for kind, row in r["rows"].items():
+            if row.get("success"):
+                s = row["success"]
+                rows.append({"regime": name, "policy": ROW_NAMES[kind], "runs": s["runs"],
+                             "mean success": f"{s['mean']:.1%}",
+                             "95% across runs": f"[{s['low']:.1%}, {s['high']:.1%}]" if s["low"] is not None else "-",
+                             "parameters": row["params"], "train s (max)": row["train_seconds_max"]})
+        for pair, d in r.get("paired", {}).items():
+            a, b = pair.split(" - ")
+            pairs.append({"regime": name, "pair": f"{ROW_NAMES[a]} - {ROW_NAMES[b]}", "runs": d["runs"],
+                          "paired difference": f"{d['mean']:+.1%} [{d['low']:+.1%}, {d['high']:+.1%}]",
+                          "reads": verdict(d)})
+    return rows, pairs
+
+
 def lines(data):
     out = []
     for regime, r in data["regimes"].items():
