@@ -18,8 +18,8 @@ from pathlib import Path
 
 from ..envs import suite as get_suite
 from ..paths import REPO, repo_relative
-from ..pipeline import EVAL_SEED, POLICY
-from ..policies import PolicyConfig, make_policy, match_params
+from ..pipeline import EVAL_SEED, POLICY, policy_config
+from ..policies import make_policy, match_params
 from ..stats import paired_difference, run_interval
 from . import regimes as study
 from .jobs import TrainJob, demos_version
@@ -57,8 +57,7 @@ def reproduce(budget="course", seeds=SEEDS, out=None, regimes=None, pretrained=N
     tasks, recipe, settings = study.plan(suite, budget, regime)
     space = suite.policy_fields(recipe, suite.obs_dim)["action_space"]
     sizes = dict(obs_dim=suite.obs_dim, action_dim=suite.action_spaces[space])
-    four = {**POLICY, **({"width": settings.width} if settings.width else {})}
-    target = make_policy("fdp", PolicyConfig(**sizes, **four, **suite.policy_fields(recipe, suite.obs_dim)))
+    target = make_policy("fdp", policy_config("fdp", sizes, suite, recipe, settings.width))
     table = ResultsTable(out, "arm-regime-components", budget, overwrite)
     episodes = study.FAST["episodes"] if budget == "fast" else study.EPISODES["arm"]
     data = table.header(
@@ -73,7 +72,7 @@ def reproduce(budget="course", seeds=SEEDS, out=None, regimes=None, pretrained=N
     jobs = {}
     for k in COMPONENTS:
         name = f"K={k}"
-        cfg = PolicyConfig(**sizes, **{**four, "num_components": k}, **suite.policy_fields(recipe, suite.obs_dim))
+        cfg = policy_config("fdp", sizes, suite, recipe, settings.width, k)
         s = settings if k == POLICY["num_components"] else settings.replace(
             components=k, width=match_params("fdp", cfg, target, multiple=2).width)
         row = data["rows"][name] = {"components": k, "per_seed": []}
