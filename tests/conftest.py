@@ -1,3 +1,4 @@
+import json
 import os
 from pathlib import Path
 
@@ -54,6 +55,8 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "notebook_run(stem): the test reads that notebook's graded runs "
                                        "(the notebook_runs fixture)")
     config.addinivalue_line("markers", "last: runs after every other test")
+    config.addinivalue_line("markers", "background: a long test run in a pytest of its own beside the session "
+                                       "(in_background)")
 
 
 def pytest_collection_modifyitems(items):
@@ -62,7 +65,8 @@ def pytest_collection_modifyitems(items):
     def rank(item):
         if item.get_closest_marker("last"):
             return 3
-        return 1 if item.path.name == "test_browser.py" else 2 if item.get_closest_marker("notebook_run") else 0
+        return 1 if item.path.name == "test_browser.py" else 2 if (
+            item.get_closest_marker("notebook_run") or in_background(item)) else 0
     items.sort(key=rank)  # stable: the order within each group is kept
 
 
@@ -87,9 +91,58 @@ def notebook_runs(request, tmp_path_factory):
 
     stems = list(dict.fromkeys(m.args[0] for item in request.session.items
                                for m in item.iter_markers("notebook_run")))
-    runs = NotebookRuns(stems, tmp_path_factory.mktemp("notebooks"))
+    background = [item.nodeid for item in request.session.items if in_background(item)]
+    runs = NotebookRuns(stems, tmp_path_factory.mktemp("notebooks"), background)
+    request.config.stash[RUNS] = runs
     yield runs
     runs.close()
+
+
+RUNS = pytest.StashKey()
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    """The background runs' timeline, to see which of them set the session's length."""
+    runs = config.stash.get(RUNS, None)
+    if runs is not None and runs.timeline():
+        terminalreporter.write_sep("-", "background runs: the notebooks (two workers), then the background tests")
+        for line in runs.timeline():
+            terminalreporter.write_line(line)
+
+
+# ------------------------------------------------------------------ tests run beside the session
+
+IN_BACKGROUND = os.environ.get("FDP_IN_BACKGROUND") == "1"
+
+
+def in_background(item):
+    """A long test marked `background`, in the main session: it runs in a pytest of its own started once
+    the notebook runs are done (NotebookRuns), on the core they leave free; here it reports that outcome."""
+    return not IN_BACKGROUND and item.get_closest_marker("background") is not None
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    if not in_background(pyfuncitem):
+        return None
+    r = pyfuncitem.config.stash[RUNS].background_result(pyfuncitem.nodeid)
+    if r["outcome"] == "skipped":
+        pytest.skip(r["longrepr"])
+    if r["outcome"] != "passed":
+        pytest.fail(f"in the background pytest (FDP_IN_BACKGROUND=1 pytest {pyfuncitem.nodeid}):\n"
+                    f"{r['longrepr']}", pytrace=False)
+    return True
+
+
+def pytest_runtest_logreport(report):
+    """In the background pytest: each phase's outcome, for the main session to report."""
+    path = os.environ.get("FDP_BACKGROUND_REPORT")
+    if IN_BACKGROUND and path:
+        longrepr = report.longrepr[2] if report.skipped and isinstance(report.longrepr, tuple) else str(
+            report.longrepr or "")
+        with open(path, "a") as f:
+            f.write(json.dumps({"nodeid": report.nodeid, "when": report.when, "outcome": report.outcome,
+                                "longrepr": longrepr}) + "\n")
 
 
 def data_files():

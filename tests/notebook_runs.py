@@ -21,9 +21,14 @@ test reads that run.
 """
 import contextlib
 import io
+import json
 import multiprocessing
+import os
+import subprocess
+import sys
 import threading
-from concurrent.futures import ProcessPoolExecutor
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -31,6 +36,8 @@ from pathlib import Path
 import nbformat
 
 ANSWERED = ("00_tools_tour",)  # the notebooks also run with the reference answers pasted in
+BACKGROUND = ("background", "tests")  # the key of the background tests' one run (after the notebooks)
+REPO = Path(__file__).resolve().parent.parent
 
 
 def variants(stem):
@@ -66,9 +73,12 @@ class NotebookRuns:
     """The notebooks' graded runs, made in the background from the start (see the module docstring), in
     two worker processes (spawned: each imports the course's modules once, for all its runs)."""
 
-    def __init__(self, stems, root):
+    def __init__(self, stems, root, background=()):
         self.root, self.order = Path(root), [(s, v) for s in stems for v in variants(s)]
+        self.background, self.proc = list(background), None  # node ids run by one pytest of their own
+        self.order += [BACKGROUND] if self.background else []
         self.done, self.started = {}, set()
+        self.t0, self.times = time.perf_counter(), {}  # key: (started, finished), seconds from t0
         self.running = self.waiting = self.paused = 0
         self.cond = threading.Condition()
         self.closed = False
@@ -92,6 +102,22 @@ class NotebookRuns:
                 raise r
         return Runs(**runs)
 
+    def background_result(self, nodeid):
+        """The background pytest's outcome of test `nodeid`: {"outcome", "longrepr"}; waits for that run."""
+        with self.cond:
+            if BACKGROUND not in self.started:
+                self.order.sort(key=lambda k: k != BACKGROUND)
+            self.waiting += 1
+            self.cond.notify_all()
+            while BACKGROUND not in self.done:
+                self.cond.wait()
+            self.waiting -= 1
+        done = self.done[BACKGROUND]
+        if isinstance(done, Exception):
+            raise done
+        return done.get(nodeid) or {"outcome": "failed", "longrepr": "no report of this test from the background "
+                                                                     f"pytest; its output ends:\n{done['output']}"}
+
     @contextlib.contextmanager
     def paused_while(self):
         """No new run starts meanwhile (unless a test waits for one): for tests that use both cores."""
@@ -104,10 +130,18 @@ class NotebookRuns:
                 self.paused -= 1
                 self.cond.notify_all()
 
+    def timeline(self):
+        """One line per run: when it started and how long it took (the session's critical path)."""
+        return [f"{stem} {variant}: started at {start:.0f} s, took {end - start:.1f} s" if end is not None
+                else f"{stem} {variant}: started at {start:.0f} s, not finished"
+                for (stem, variant), (start, end) in sorted(self.times.items(), key=lambda kv: kv[1][0])]
+
     def close(self):
         with self.cond:
             self.closed, self.order = True, []
             self.cond.notify_all()
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
         self.pool.shutdown(wait=True, cancel_futures=True)
 
     def _schedule(self):
@@ -116,10 +150,38 @@ class NotebookRuns:
                 if self.order and self.running < (2 if self.waiting else 0 if self.paused else 1):
                     key = self.order.pop(0)
                     self.started.add(key)
+                    self.times[key] = (time.perf_counter() - self.t0, None)
                     self.running += 1
-                    self.pool.submit(_graded, *key, self.root).add_done_callback(partial(self._finished, key))
+                    if key == BACKGROUND:  # a subprocess, watched by a thread (close() can kill it)
+                        threading.Thread(target=self._background_tests, daemon=True).start()
+                    else:
+                        self.pool.submit(_graded, *key, self.root).add_done_callback(partial(self._finished, key))
                 else:
                     self.cond.wait()
+
+    def _background_tests(self):
+        """`pytest NODEIDS` with FDP_IN_BACKGROUND=1 (tests/conftest.py runs them there as usual and writes
+        each phase's report to FDP_BACKGROUND_REPORT): {nodeid: {"outcome", "longrepr"}, "output": its tail}."""
+        report, log = self.root / "background.jsonl", self.root / "background.log"
+        env = {**os.environ, "FDP_IN_BACKGROUND": "1", "FDP_BACKGROUND_REPORT": str(report)}
+        result = {}
+        try:
+            with open(log, "w") as out:
+                self.proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q",
+                                              *self.background], cwd=REPO, env=env, stdout=out,
+                                             stderr=subprocess.STDOUT)
+                self.proc.wait()
+            for line in report.read_text().splitlines() if report.exists() else []:
+                r = json.loads(line)
+                now = result.setdefault(r["nodeid"], {"outcome": "passed", "longrepr": ""})
+                if r["outcome"] != "passed" and now["outcome"] != "failed":  # a failed phase wins over a skip
+                    now.update(outcome=r["outcome"], longrepr=r["longrepr"])
+            result["output"] = log.read_text()[-3000:]
+        except Exception as e:  # kept: the background tests fail with it
+            result = e
+        future = Future()
+        future.set_result(result)
+        self._finished(BACKGROUND, future)
 
     def _finished(self, key, future):
         try:
@@ -128,6 +190,7 @@ class NotebookRuns:
             result = e
         with self.cond:
             self.done[key] = result
+            self.times[key] = (self.times[key][0], time.perf_counter() - self.t0)
             self.running -= 1
             self.cond.notify_all()
 

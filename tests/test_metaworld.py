@@ -86,6 +86,7 @@ def test_an_expert_that_cannot_produce_the_demonstrations_is_a_clear_error(monke
         collect("door-open", 1, max_tries=2, progress=False)
 
 
+@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_the_batched_evaluator_runs_metaworld_tasks_in_and_out_of_process():
     import torch
 

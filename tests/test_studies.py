@@ -64,6 +64,7 @@ def test_recipe_study_resumes_with_its_eval_only_rows(tmp_path, capsys, monkeypa
     assert again["rows"] == first["rows"]
 
 
+@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_arm_adaptation_table_is_complete_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adaptation, "KINDS", {"full": ("dp",), "new_module": ("fdp",)})
     monkeypatch.setattr(adaptation, "REPEATED", set())  # one run each here; the plan test covers repeats
@@ -210,6 +211,7 @@ def test_arm_adaptation_adds_100_demos_for_the_repeated_rows_and_keeps_its_table
         adaptation.reproduce("course", 1, out, progress=False)
 
 
+@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(adapt_tuning, "STUDY", {**adapt_tuning.STUDY, "strategies": (("fdp", "router"),)})
     monkeypatch.setattr(adapt_tuning, "OWN", {**adapt_tuning.OWN, "strategies": (("fdp", "new_module_gated"),)})
@@ -230,6 +232,7 @@ def test_arm_adapt_tuning_chooses_a_setting_through_the_command(tmp_path, monkey
     assert "fdp/router/steps 10/lr 0.001" in printed and "choice: {" in printed
 
 
+@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
     monkeypatch.setattr(components, "COMPONENTS", (2, 4))
     two_arm_tasks(monkeypatch, components)
@@ -244,6 +247,7 @@ def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
                                           for t in table["tasks"])
 
 
+@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
     """The same fast study here and on a local Ray instance (its job in a Ray worker process): the
     same table, but for timings and checkpoint paths."""
@@ -482,6 +486,7 @@ def _rows(out):
         return []
 
 
+@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_an_interrupted_or_killed_run_loses_nothing_and_resumes(tmp_path, capsys, monkeypatch):
     """`reproduce arm-multitask --budget fast` (two arm tasks, four policies, one seed: 4 jobs, two at
     once in a pool), in a session of its own:
