@@ -389,6 +389,13 @@ def test_regime_components_run_k_at_matched_parameters_in_the_separating_regime(
         regime_components.separating({"regimes": {"base": {"paired": {"fdp - dp": paired["10 demos"]}}}})
     with pytest.raises(ValueError, match=r"regimes: got \['base', '6 tasks'\], expected one regime name"):
         regime_components.reproduce("fast", 2, tmp_path / "x.json", regimes=["base", "6 tasks"], pretrained=path)
+    # without --pretrained: the regimes table `reproduce arm-regimes` writes at that budget
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    (tmp_path / "build" / "results").mkdir(parents=True)
+    (tmp_path / "build" / "results" / "arm_regimes.json").write_text(json.dumps(rt))
+    planned.clear()
+    assert regime_components.reproduce("fast", 2, tmp_path / "rc2.json", progress=False)["regime"] == "25 demos"
+    assert regime_components.REGIMES_TABLE == studies.RESULTS["arm-regimes"] and planned
 
 
 def test_the_goal_check_tells_a_needed_entry_from_one_that_is_not(tmp_path, monkeypatch):

@@ -17,17 +17,18 @@ committed beside the table.
 from pathlib import Path
 
 from ..envs import suite as get_suite
-from ..paths import REPO, repo_relative
+from ..paths import REPO, build_dir, repo_relative
 from ..pipeline import EVAL_SEED, POLICY, policy_config
 from ..policies import make_policy, match_params
 from ..stats import paired_difference, run_interval
+from . import RESULTS
 from . import regimes as study
 from .jobs import TrainJob, demos_version
 from .table import ResultsTable, matching_table, slug
 
 COMPONENTS = (2, 3, 4, 5, 6, 7)
 SEEDS = 3
-REGIMES_TABLE = "data/results/armstudy.json"
+REGIMES_TABLE = RESULTS["arm-regimes"]  # at the course budget; the other budgets' is under build/results/
 
 
 def separating(table):
@@ -45,11 +46,11 @@ def separating(table):
 def reproduce(budget="course", seeds=SEEDS, out=None, regimes=None, pretrained=None, jobs_at_once=2, progress=True,
               command=None, executor="local", address=None, overwrite=False):
     """`regimes`: [one regime name] (default: `separating` of the regimes table `pretrained`, default
-    data/results/armstudy.json at the course budget, build/results/armstudy.json otherwise)."""
+    data/results/arm_regimes.json at the course budget, build/results/arm_regimes.json otherwise)."""
     suite = get_suite("arm")
     seeds = study.check_seeds(seeds)
     path = Path(pretrained) if pretrained else (REPO / REGIMES_TABLE if budget == "course"
-                                                else REPO / "build/results/armstudy.json")
+                                                else build_dir("results") / Path(REGIMES_TABLE).name)
     rt = matching_table(path, "arm-regimes", budget)
     if regimes is not None and len(regimes) != 1:
         raise ValueError(f"regimes: got {regimes}, expected one regime name")
