@@ -167,8 +167,8 @@ def build_parser():
                    help="training seeds (default the study's: 3; arm-regimes and metaworld-regimes 5)")
     p.add_argument("--regimes", default=None, help="arm-regimes, metaworld-regimes: the regimes to run, comma-"
                                                    "separated (default every one, in the declared order); "
-                                                   "arm-regime-components: the one regime (default the one where "
-                                                   "FDP and DP separate most)")
+                                                   "arm-regime-components, arm-regime-roles: the one regime "
+                                                   "(default the one where FDP and DP separate most)")
     p.add_argument("--out", default=None, help="the results JSON (default, dashes as underscores: at the course "
                                                  "budget the committed data/results/<experiment>.json, at the "
                                                  "others build/results/<experiment>.json); a file there from "
@@ -178,8 +178,8 @@ def build_parser():
     p.add_argument("--pretrained", default=None, help="arm-adaptation, arm-adapt-tuning, arm-components, arm-demos, "
                                                       "metaworld-adaptation: the multitask results they start from "
                                                       "or reuse (default data/results/<suite>_multitask.json); "
-                                                      "arm-regime-components: the regimes results (default "
-                                                      "data/results/arm_regimes.json)")
+                                                      "arm-regime-components, arm-regime-roles: the regimes "
+                                                      "results (default data/results/arm_regimes.json)")
     p.add_argument("--jobs", type=at_least(1), default=2, help="(policy, seed) jobs run at once, one CPU thread each")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="where the jobs run: local processes (default), or a Ray cluster (an optional install: "

@@ -709,6 +709,61 @@ def test_arm_roles_plans_one_job_per_seed_and_summarizes_across_seeds(tmp_path, 
     assert data["components_needed"]["mean"] == int((drop >= roles.NEEDED).any(1).sum())
 
 
+def test_regime_roles_mask_the_separating_regimes_fdps_and_retrain_the_ones_not_here(tmp_path, monkeypatch):
+    """reproduce arm-regime-roles: the roles analysis on the FDP runs of the separating regime; a run
+    whose checkpoint is here is masked as it is, one whose checkpoint is not is trained again with the
+    regimes table's settings and masked against its own score, which says whether it matches the table's."""
+    from fdp_lite.studies.jobs import RolesJob, TrainJob
+
+    regime_roles = studies.study("arm-regime-roles")
+    arm = suite("arm")
+    tasks, recipe, settings = regimes.plan(arm, "fast", "25 demos")
+    rates = {0: 0.5, 1: 1.0, 2: 0.5}
+    runs = [{"seed": s, "checkpoint": f"build/checkpoints/arm_regimes/25_demos_fdp_s{s}.pt",
+             "settings": settings.to_dict(), "tasks": {t: {"success_rate": rates[s]} for t in tasks}} for s in range(3)]
+    rt = {"experiment_id": "arm-regimes", "budget": "fast",
+          "regimes": {"25 demos": {"paired": {"fdp - dp": {"mean": -0.1, "low": -0.2, "high": -0.05}},
+                                   "rows": {"fdp": {"per_seed": runs}}}}}
+    path = tmp_path / "rt.json"
+    path.write_text(json.dumps(rt))
+    monkeypatch.setattr(TrainJob, "done", lambda self: str(self.checkpoint).endswith("_s0.pt"))  # seed 0's is here
+    usage = np.random.default_rng(0).random((4, 6))
+
+    def fake(jobs, on_result, *a, **k):
+        planned.update(jobs)
+        for key, job in jobs.items():
+            res = {"one_off": {str(i): {t: 0.25 for t in tasks} for i in range(4)}, "components": 4,
+                   "profile_keys": [f"k{c}" for c in range(6)], "usage_profile": usage.tolist(),
+                   "information": {"phase, per task": {t: {"fraction": 0.5} for t in tasks},
+                                   "phase, every task": {"fraction": 0.4}, "task": {"fraction": 0.1}}}
+            if not isinstance(job, RolesJob):  # trained again: its own score, seed 2 as the table had it
+                res.update(retrained={"train_seconds": 1.0, "params": 7, "checkpoint": str(job.train.checkpoint)},
+                           whole_eval={"tasks": {t: {"success_rate": 0.75 if key == "seed 1" else 0.5}
+                                                 for t in tasks}})
+            on_result(key, res)
+
+    planned = {}
+    monkeypatch.setattr(runner, "run_jobs", fake)
+    monkeypatch.setenv("FDP_BUILD_DIR", str(tmp_path / "build"))
+    table = regime_roles.reproduce("fast", None, tmp_path / "results" / "rr.json", pretrained=path, progress=False)
+    assert table["regime"] == "25 demos" and sorted(planned) == ["seed 0", "seed 1", "seed 2"]
+    assert isinstance(planned["seed 0"], RolesJob) and str(planned["seed 0"].checkpoint).endswith(
+        runs[0]["checkpoint"])
+    retrain = planned["seed 1"].train
+    assert retrain.settings == settings and retrain.seed == 1 and retrain.eval_seed == regimes.EVAL_SEED + 1000
+    assert str(retrain.checkpoint).startswith(str(tmp_path / "build" / "checkpoints" / "arm_regime_roles"))
+    s = table["per_seed"]
+    assert s["0"]["drop"]["0"][tasks[0]] == pytest.approx(0.25) and "retrained" not in s["0"]
+    assert s["1"]["drop"]["0"][tasks[0]] == pytest.approx(0.5)  # against its own 0.75, not the table's 1.0
+    assert s["1"]["retrained"]["same_as_regimes_table"] is False and s["2"]["retrained"]["same_as_regimes_table"]
+    assert table["same_roles"]["usage"]["matched"]["mean"] == pytest.approx(1.0)
+    planned.clear()
+    regime_roles.reproduce("fast", None, tmp_path / "results" / "rr.json", pretrained=path, progress=False)
+    assert not planned  # resumed: nothing to run
+    with pytest.raises(ValueError, match=r"seeds: got 4, expected an integer from 2 \(a spread across seeds\) to 3"):
+        regime_roles.reproduce("fast", 4, tmp_path / "x.json", pretrained=path, progress=False)
+
+
 def test_arm_robustness_plans_every_kind_and_seed_under_each_condition(tmp_path, monkeypatch):
     """reproduce arm-robustness: each condition for every policy and seed of the multitask table (and the
     expert where the starts move), on that table's evaluation episodes; a table's runs are kept."""

@@ -25,6 +25,7 @@ EXPERIMENTS = {
     "arm-regimes": ("regimes", "arm"), "metaworld-regimes": ("regimes", "metaworld"),
     "metaworld-goal-check": ("goal_check", "metaworld"), "arm-roles": ("roles", None),
     "arm-robustness": ("robustness", None), "arm-regime-components": ("regime_components", None),
+    "arm-regime-roles": ("regime_roles", None),
 }
 # the committed table of each experiment (`reproduce`'s default --out)
 RESULTS = {e: f"data/results/{e.replace('-', '_')}.json" for e in EXPERIMENTS}
