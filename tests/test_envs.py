@@ -216,7 +216,6 @@ def test_cube_yaw_features_have_no_90_degree_ambiguity():
         assert np.abs(np.array(cube_yaw_features(quat(yaw + 0.2))) - ref).max() > 0.1  # a real turn shows
 
 
-@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_end_effector_actions_track_the_expert():
     """The expert's joint targets, relabelled as end-effector targets (forward kinematics) and run
     through the IK controller, still solve the tasks; the IK lands on its target."""

@@ -142,7 +142,6 @@ def test_metaworld_videos_are_refused_naming_video_dir(tmp_path):
             fn("expert", "door-open", 1, video_dir=tmp_path, progress=False)
 
 
-@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_video_of_the_first_episode(tmp_path):
     r = ev.evaluate("expert", "reach", episodes=2, seed=1000, video_dir=tmp_path, video_episodes=1, progress=False)
     assert len(r["videos"]) == 1

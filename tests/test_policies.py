@@ -140,7 +140,6 @@ def test_match_params_on_even_widths_matches_fdp_with_another_k():
         assert w % 2 == 0 and abs(n - target) < 0.01 * target and (w > 128) == (k < 4)
 
 
-@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_training_beats_untrained_on_a_bimodal_task():
     """FDP trained briefly puts its samples on the two modes y = ±0.5; untrained it does not."""
     cfg = PolicyConfig(obs_dim=1, action_dim=2, n_obs_steps=1, horizon=1, n_action_steps=1, width=64, depth=2,

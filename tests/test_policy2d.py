@@ -81,7 +81,6 @@ def test_energy_scores_bad_input_is_named():
         policy2d.energy_scores(lambda c, n, g: torch.zeros(n, 3), grid=[0.0], n=4)
 
 
-@pytest.mark.background  # long: run beside the session (tests/conftest.py)
 def test_short_fdp_training_beats_untrained_and_the_gaussian():
     torch.manual_seed(0)
     policy = make_policy("fdp", policy2d.task_config())
