@@ -18,6 +18,11 @@ time while the tests use the other core (none while a module that uses both core
 in conftest), two at a time while a test waits for one. Notebook 03's committed run keeps its rerun
 viewers inline, at the viewer asset JupyterLab gets by default (serve-local): the saved-notebook size
 test reads that run.
+
+After the notebooks, the same scheduler starts one more run: the long tests marked `background`, in a
+`pytest` of their own (FDP_IN_BACKGROUND=1; tests/conftest.py), on the core the notebooks leave free
+while the session's other tests go on; each such test in the session waits for and reports its
+outcome there. The session ends with a timeline of these runs.
 """
 import contextlib
 import io
