@@ -396,6 +396,11 @@ def test_regime_components_run_k_at_matched_parameters_in_the_separating_regime(
     planned.clear()
     assert regime_components.reproduce("fast", 2, tmp_path / "rc2.json", progress=False)["regime"] == "25 demos"
     assert regime_components.REGIMES_TABLE == studies.RESULTS["arm-regimes"] and planned
+    # a K whose narrowest policy holds more than the count is said to be unmatched
+    row = {"params": 337_040, "width": 8, "success": {"mean": 0.7, "low": 0.5, "high": 0.9}}
+    printed = regime_components.lines({"regime": "250k parameters", "target_params": 250_373, "rows": {"K=7": row}})
+    assert regime_components.excess(row, {"target_params": 250_373}) == pytest.approx(0.346, abs=1e-3)
+    assert printed[1].endswith("NOT MATCHED (+35% parameters)")
 
 
 def test_the_goal_check_tells_a_needed_entry_from_one_that_is_not(tmp_path, monkeypatch):

@@ -119,12 +119,20 @@ def summarize(data):
             row["minus_k4"] = paired_difference([mine[s] for s in both], [four[s] for s in both])
 
 
+def excess(row, data):
+    """How far a row's parameter count is from the K = 4 count it is matched to, as a fraction; a row
+    beyond study.MATCH_TOLERANCE is not matched (K components at the narrowest width, 8, may hold
+    more: each brings its own timestep embedding)."""
+    return row["params"] / data["target_params"] - 1
+
+
 def lines(data):
     out = [f"regime: {data['regime']} (FDP's parameter count there: {data['target_params']})"]
     for name, row in data["rows"].items():
         if "success" in row:
-            s, d = row["success"], row.get("minus_k4")
+            s, d, e = row["success"], row.get("minus_k4"), excess(row, data)
             ci = f"[{s['low']:.3f}, {s['high']:.3f}]" if s["low"] is not None else "(one run)"
             out.append(f"{name:6s} width {row['width']:>4d} params {row['params']:>8d}  {s['mean']:.3f} {ci}"
-                       + (f"  minus K=4 {d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]" if d else ""))
+                       + (f"  minus K=4 {d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]" if d else "")
+                       + (f"  NOT MATCHED ({e:+.0%} parameters)" if abs(e) > study.MATCH_TOLERANCE else ""))
     return out
