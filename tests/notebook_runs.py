@@ -19,10 +19,10 @@ in conftest), two at a time while a test waits for one. Notebook 03's committed 
 viewers inline, at the viewer asset JupyterLab gets by default (serve-local): the saved-notebook size
 test reads that run.
 
-After the notebooks, the same scheduler starts one more run: the long tests marked `background`, in a
-`pytest` of their own (FDP_IN_BACKGROUND=1; tests/conftest.py), on the core the notebooks leave free
-while the session's other tests go on; each such test in the session waits for and reports its
-outcome there. The session ends with a timeline of these runs.
+After the notebooks, the same scheduler starts one more run (even beside the browser tests): the long
+tests marked `background`, in a `pytest` of their own (FDP_IN_BACKGROUND=1; tests/conftest.py), on
+the core the notebooks leave free while the session's other tests go on; each such test in the
+session waits for and reports its outcome there. The session ends with a timeline of these runs.
 """
 import contextlib
 import io
@@ -125,7 +125,8 @@ class NotebookRuns:
 
     @contextlib.contextmanager
     def paused_while(self):
-        """No new run starts meanwhile (unless a test waits for one): for tests that use both cores."""
+        """No new notebook run starts meanwhile (unless a test waits for one): for tests that use both
+        cores."""
         with self.cond:
             self.paused += 1
         try:
@@ -152,7 +153,7 @@ class NotebookRuns:
     def _schedule(self):
         with self.cond:
             while not self.closed:
-                if self.order and self.running < (2 if self.waiting else 0 if self.paused else 1):
+                if self.order and self._may_start(self.order[0]):
                     key = self.order.pop(0)
                     self.started.add(key)
                     self.times[key] = (time.perf_counter() - self.t0, None)
@@ -163,6 +164,17 @@ class NotebookRuns:
                         self.pool.submit(_graded, *key, self.root).add_done_callback(partial(self._finished, key))
                 else:
                     self.cond.wait()
+
+    def _may_start(self, key):
+        """Two runs while a test waits for one; else one; none while a module that uses both cores runs
+        (paused), but for the background tests alone: once the notebooks are done the session waits for
+        them, and the browser tests' time limits allow a run beside them (they pass beside two training
+        jobs)."""
+        if self.waiting:
+            return self.running < 2
+        if self.paused:
+            return key == BACKGROUND and self.running == 0
+        return self.running < 1
 
     def _background_tests(self):
         """`pytest NODEIDS` with FDP_IN_BACKGROUND=1 (tests/conftest.py runs them there as usual and writes
