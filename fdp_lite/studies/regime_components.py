@@ -43,18 +43,25 @@ def separating(table):
     return max(apart, key=lambda name: abs(apart[name]["mean"]))
 
 
+def chosen_regime(suite, budget, regimes=None, pretrained=None):
+    """(the regimes table's path, the table, the one regime a study of it runs in): `regimes` names
+    it ([one name]), else `separating`. The table: `pretrained`, default data/results/arm_regimes.json
+    at the course budget, build/results/arm_regimes.json otherwise."""
+    path = Path(pretrained) if pretrained else (REPO / REGIMES_TABLE if budget == "course"
+                                                else build_dir("results") / Path(REGIMES_TABLE).name)
+    rt = matching_table(path, "arm-regimes", budget)
+    if regimes is not None and len(regimes) != 1:
+        raise ValueError(f"regimes: got {regimes}, expected one regime name")
+    return path, rt, study.check_regimes(suite, regimes)[0] if regimes else separating(rt)
+
+
 def reproduce(budget="course", seeds=SEEDS, out=None, regimes=None, pretrained=None, jobs_at_once=2, progress=True,
               command=None, executor="local", address=None, overwrite=False):
     """`regimes`: [one regime name] (default: `separating` of the regimes table `pretrained`, default
     data/results/arm_regimes.json at the course budget, build/results/arm_regimes.json otherwise)."""
     suite = get_suite("arm")
     seeds = study.check_seeds(seeds)
-    path = Path(pretrained) if pretrained else (REPO / REGIMES_TABLE if budget == "course"
-                                                else build_dir("results") / Path(REGIMES_TABLE).name)
-    rt = matching_table(path, "arm-regimes", budget)
-    if regimes is not None and len(regimes) != 1:
-        raise ValueError(f"regimes: got {regimes}, expected one regime name")
-    regime = study.check_regimes(suite, regimes)[0] if regimes else separating(rt)
+    path, rt, regime = chosen_regime(suite, budget, regimes, pretrained)
     tasks, recipe, settings = study.plan(suite, budget, regime)
     space = suite.policy_fields(recipe, suite.obs_dim)["action_space"]
     sizes = dict(obs_dim=suite.obs_dim, action_dim=suite.action_spaces[space])

@@ -14,16 +14,15 @@ Declared here before its first result:
 - The metrics, episodes and traces are `roles`'s (`roles.summarize`).
 """
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 from ..envs import suite as get_suite
-from ..paths import REPO, build_dir, repo_relative
+from ..paths import REPO, repo_relative
 from ..pipeline import EVAL_SEED
 from . import regimes as study
 from .jobs import RolesJob, TrainJob
-from .regime_components import REGIMES_TABLE, separating
+from .regime_components import chosen_regime
 from .roles import EPISODES, FAST, NEEDED, TRACE_SEED, TRACES, lines, summarize  # noqa: F401 (lines: the CLI's)
-from .table import ResultsTable, matching_table, slug
+from .table import ResultsTable, slug
 
 
 @dataclass(frozen=True)
@@ -46,12 +45,7 @@ def reproduce(budget="course", seeds=None, out=None, regimes=None, pretrained=No
     """`regimes`: [one regime name] (default: the separating regime of the regimes table `pretrained`,
     default data/results/arm_regimes.json at the course budget, build/results/arm_regimes.json otherwise)."""
     suite = get_suite("arm")
-    path = Path(pretrained) if pretrained else (REPO / REGIMES_TABLE if budget == "course"
-                                                else build_dir("results") / Path(REGIMES_TABLE).name)
-    rt = matching_table(path, "arm-regimes", budget)
-    if regimes is not None and len(regimes) != 1:
-        raise ValueError(f"regimes: got {regimes}, expected one regime name")
-    regime = study.check_regimes(suite, regimes)[0] if regimes else separating(rt)
+    path, rt, regime = chosen_regime(suite, budget, regimes, pretrained)
     tasks, recipe, settings = study.plan(suite, budget, regime)
     runs = {e["seed"]: e for e in rt.get("regimes", {}).get(regime, {}).get("rows", {}).get("fdp", {}).get(
         "per_seed", []) if e.get("settings") == settings.to_dict()}
