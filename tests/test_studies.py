@@ -286,7 +286,7 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
     def fake(jobs, on_result, *a, **k):  # each run's score: FDP 0.8, DP 0.6, uniform FDP 0.5, + 0.05 per seed
         planned.update(jobs)
         for key, job in jobs.items():
-            score = {"fdp": 0.8, "dp": 0.6, "fdp_uniform": 0.5}[key[1]] + 0.05 * key[2]
+            score = {"fdp": 0.8, "dp": 0.6, "fdp_uniform": 0.5, "sdp": 0.7, "mode": 0.9}[key[1]] + 0.05 * key[2]
             tasks = {t: {"successes": 1, "episodes": 2, "success_rate": 0.5} for t in job.tasks}
             on_result(key, {"seed": key[2], "train_seconds": 1.0, "params": 7,
                             "eval": {"tasks": tasks, "mean_success": score}})
@@ -295,9 +295,11 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
     monkeypatch.setattr(runner, "run_jobs", fake)
     out, names = tmp_path / "results" / "arm_regimes.json", ["10 demos", "250k parameters", "6 tasks", "one mode"]
     table = regimes.reproduce("fast", 2, out, "arm", names, progress=False)
-    assert len(planned) == len(names) * len(regimes.KINDS) * 2
+    kinds = {r: set(regimes.KINDS) | ({"sdp", "mode"} if r == "250k parameters" else set()) for r in names}
+    assert {(r, k) for r, k, seed in planned} == {(r, k) for r in names for k in kinds[r]} and len(planned) == 2 * 14
     s = {(r, k): j.settings for (r, k, seed), j in planned.items()}
     assert s[("10 demos", "fdp")].demos == 3 and s[("250k parameters", "dp")].width == 16  # FDP's width; DP matched
+    assert {planned[("250k parameters", k, 0)].kind for k in ("sdp", "mode")} == {"sdp", "mode"}
     assert s[("one mode", "dp")].expert_mode == 0 and s[("6 tasks", "fdp_uniform")].router == "uniform"
     assert {len(j.tasks) for (r, k, seed), j in planned.items() if r == "6 tasks"} == {6}
     assert {j.kind for (r, k, seed), j in planned.items() if k == "fdp_uniform"} == {"fdp"}
@@ -309,7 +311,11 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
     assert dp["x"] == 3 and dp["y"] == pytest.approx(0.625) and dp["y_interval"][0] < 0.625 < dp["y_interval"][1]
     assert [p["regime"] for p in regimes.axis_points(table, "params")["fdp"]] == ["250k parameters"]
     rows, pairs = regimes.report_rows(table)
-    assert len(rows) == len(names) * len(regimes.KINDS) and rows[0]["mean success"] == "82.5%"
+    assert len(rows) == 14 and rows[0]["mean success"] == "82.5%"
+    assert [p["pair"] for p in pairs if p["regime"] == "250k parameters"] == [
+        "FDP - DP", "FDP - FDP, router 1/K", "FDP - SDP", "FDP - MoDE"]
+    assert [p["reads"] for p in pairs if p["regime"] == "250k parameters"][2:] == ["ahead", "behind"]
+    assert set(table["regimes"]["10 demos"]["paired"]) == {"fdp - dp", "fdp - fdp_uniform"}
     assert pairs[0] == {"regime": "10 demos", "pair": "FDP - DP", "runs": 2,
                         "paired difference": "+20.0% [+20.0%, +20.0%]", "reads": "ahead"}
     assert r["rows"]["fdp"]["success"]["mean"] == pytest.approx(0.825) and r["rows"]["fdp"]["success"]["runs"] == 2

@@ -1,6 +1,7 @@
 """`reproduce arm-regimes` / `metaworld-regimes`: where factorization pays. FDP against DP (matched
 parameters) and against FDP with its router frozen at 1/K (`fdp_uniform`: does the router do
-anything?) in regimes that move the multitask comparison off its ceiling, SEEDS training runs each.
+anything?) in regimes that move the multitask comparison off its ceiling, SEEDS training runs each;
+SDP and MoDE too where a run is cheap (MOE_REGIMES).
 
 Declared here before the first result, with the metrics (METRICS), and every regime is reported:
 
@@ -30,6 +31,10 @@ from .table import ResultsTable, matching_table, pooled, slug
 SEEDS = 5
 # the rows of each regime: a policy kind and the change its runs make (fdp_uniform: FDP's router at 1/K)
 KINDS = {"fdp": {}, "dp": {}, "fdp_uniform": {"router": "uniform"}}
+# the mixture-of-experts baselines (matched to FDP like DP) run only where a run is cheap: the two
+# small-network regimes, at most ~5 min of training per run (declared by cost, before their first run)
+MOE_KINDS = {"sdp": {}, "mode": {}}
+MOE_REGIMES = ("250k parameters", "400k parameters")
 # regime -> its change of the suite's course run: recipe fields, TrainSettings fields, "params" (FDP's
 # parameter count, reached by its width), "tasks" ("all": every task of the suite, both splits; or the
 # task names; default the pretraining tasks)
@@ -56,10 +61,11 @@ EPISODES = {"arm": 40, "metaworld": 100}
 METRICS = {
     "success": "a run's mean success over the regime's tasks (each task's success rate on its episodes)",
     "interval": "each row: the mean over its runs with a 95% t-interval across runs (fdp_lite.stats.run_interval)",
-    "paired": "fdp - dp and fdp - fdp_uniform, run by run on the same seed (its demonstrations and evaluation "
-              "episodes), with a 95% t-interval of the differences (fdp_lite.stats.paired_difference)",
+    "paired": "fdp - dp and fdp - fdp_uniform (and fdp - sdp, fdp - mode where they run), run by run on the "
+              "same seed (its demonstrations and evaluation episodes), with a 95% t-interval of the differences "
+              "(fdp_lite.stats.paired_difference)",
 }
-PAIRS = (("fdp", "dp"), ("fdp", "fdp_uniform"))
+PAIRS = (("fdp", "dp"), ("fdp", "fdp_uniform"), ("fdp", "sdp"), ("fdp", "mode"))  # those a regime has rows of
 MATCH_TOLERANCE = 0.1  # a parameter count FDP's width cannot reach within 10% is refused
 FAST = dict(demos={10: 3, 25: 4, 5: 3}, episodes=2)
 
@@ -81,6 +87,11 @@ def check_seeds(seeds):
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 2 (a run-level interval needs two runs "
                          f"or more)")
     return seeds
+
+
+def kinds_of(regime):
+    """{kind: its change} of a regime's rows: KINDS, and MOE_KINDS in MOE_REGIMES."""
+    return {**KINDS, **(MOE_KINDS if regime in MOE_REGIMES else {})}
 
 
 def width_for(suite, params, recipe):
@@ -143,7 +154,8 @@ def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None,
         command=command or f"python -m fdp_lite reproduce {experiment} --budget {budget} --seeds {seeds} --out "
                            f"{table.path}",
         budget_settings=suite.budget[budget], policy_settings=POLICY, recipe=suite.recipe.to_dict(),
-        regimes_declared=REGIMES[suite.name], kinds=KINDS, metrics=METRICS,
+        regimes_declared=REGIMES[suite.name], kinds=KINDS, moe_kinds=MOE_KINDS,
+        moe_regimes=[r for r in MOE_REGIMES if r in REGIMES[suite.name]], metrics=METRICS,
         eval_seeds=f"env seeds {EVAL_SEED} + 1000 * seed .. + {episodes - 1} per task", seeds_requested=seeds,
         regimes={})
     old = table.old.get("regimes", {})
@@ -157,7 +169,7 @@ def reproduce(budget="course", seeds=SEEDS, out=None, suite="arm", regimes=None,
                                 episodes) if not REGIMES[suite.name][regime] else {}
         r = data["regimes"][regime] = {"tasks": list(tasks), "recipe": recipe.to_dict(),
                                        "settings": settings.to_dict(), "rows": {}}
-        for kind, own in KINDS.items():
+        for kind, own in kinds_of(regime).items():
             s = settings.replace(**own)
             row = r["rows"][kind] = {"per_seed": []}
             base = "fdp" if kind.startswith("fdp") else kind
@@ -198,7 +210,7 @@ def summarize(data):
                 row["params"] = row["per_seed"][0]["params"]
                 row["train_seconds_max"] = max(e["train_seconds"] for e in row["per_seed"])
         r["paired"] = {}
-        for a, b in PAIRS:
+        for a, b in (p for p in PAIRS if set(p) <= set(r["rows"])):
             ra, rb = ({e["seed"]: e["mean_success"] for e in r["rows"][k]["per_seed"]} for k in (a, b))
             both = sorted(set(ra) & set(rb))
             if len(both) >= 2:
@@ -233,7 +245,7 @@ def axis_points(data, axis, kinds=tuple(KINDS)):
     return out
 
 
-ROW_NAMES = {"fdp": "FDP", "dp": "DP", "fdp_uniform": "FDP, router 1/K"}
+ROW_NAMES = {"fdp": "FDP", "dp": "DP", "fdp_uniform": "FDP, router 1/K", "sdp": "SDP", "mode": "MoDE"}
 
 
 def report_rows(data):
