@@ -16,7 +16,8 @@ from .suite import Suite
 # `reproduce arm-recipe` (data/results/arm_recipe.json; DP, one seed, 20 episodes per task). From the
 # base row (x0 prediction, relative end-effector targets, 200 demos, 4000 steps of batch 256: 66%),
 # undoing x0 prediction cost the most (epsilon: 22%), then absolute actions (absolute joint targets
-# 42%, absolute end-effector targets 44%) and uniform window sampling (60%, reach 30%); 500 demos did
+# 42%, absolute end-effector targets 44%); uniform window sampling (60%, reach 30%) is inside the
+# ~±14-point band of a difference between two 80-episode rows, kept for reach's sake; 500 demos did
 # not help at that step count (68%), 50 hurt (58%); DDPM-100 instead of DDIM-10 and a binary gripper
 # did not help (59%, 65%); training longer helped the most (2000 / 8000 steps: 44 / 86%), relative
 # *joint* targets beat relative end-effector ones (79% at 4000 steps; 90% at 8000) and simulate ~2x
@@ -25,8 +26,9 @@ from .suite import Suite
 # steps of batch 128 fit it: 95%, and 98% with the 8 steps past success -- the recipe below.
 RECIPE = Recipe(prediction="sample", action="joint_rel", obs="all", gripper="raw", balance=True, settle=8)
 RECIPE_REASON = ("validation-seed success 97.5% (DP, reproduce arm-recipe row 'relative joint targets, 12000 "
-                 "steps of batch 128, 8 steps past success'); x0 prediction, relative actions, task-balanced "
-                 "windows and more steps mattered most; see the comment above RECIPE in fdp_lite.envs.arm_suite")
+                 "steps of batch 128, 8 steps past success'); x0 prediction, relative actions and more steps "
+                 "mattered most (task-balanced windows: 6 points, within noise); see the comment above RECIPE in "
+                 "fdp_lite.envs.arm_suite")
 
 # Training and evaluation sizes: demonstrations per task, gradient steps, batch, evaluation episodes
 # per task, validation-MSE measurements per run (why the course row: the recipe above).
