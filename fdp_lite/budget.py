@@ -1,4 +1,5 @@
-"""Run budgets: `fast` (tests, seconds), `course` (laptop CPU, minutes), `full` (paper scale).
+"""Run budgets: `fast` (tests, seconds), `course` (laptop CPU, minutes), `full` (the
+largest: more data and steps, GPU recommended).
 
 The budget is read from the FDP_BUDGET environment variable; step counts come from it, never
 from edits. Notebooks read it once in their `parameters` cell:
