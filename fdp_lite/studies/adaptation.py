@@ -188,16 +188,25 @@ def add_statistics(data):
     paired = {}
     for demos in data.get("demos_per_task", []):
         for a, b in PAIRS:
-            ra, rb = data["rows"].get(f"{a}/{demos}"), data["rows"].get(f"{b}/{demos}")
-            if not ra or not rb:
-                continue
-            by_a = {(e["seed"], e.get("run", 0)): e for e in ra["per_seed"]}
-            both = [(by_a[k], e) for e in rb["per_seed"] if (k := (e["seed"], e.get("run", 0))) in by_a]
-            if len(both) >= 2:
-                paired[f"{a} - {b} ({demos} demos)"] = {part: paired_difference(
-                    [task_mean(x, part) for x, _ in both], [task_mean(y, part) for _, y in both])
-                    for part in ("new", "old")}
+            d = paired_rows(data, a, b, demos)
+            if d:
+                paired[f"{a} - {b} ({demos} demos)"] = d
     data["paired"] = paired
+
+
+def paired_rows(data, a, b, demos):
+    """Row `a` minus row `b` ("kind/strategy") of an adaptation table at `demos` demonstrations per new
+    task, run by run (the same pretrained seed and adaptation run): {"new", "old"} paired differences of
+    the mean success over the new and the old tasks, or None when the rows share fewer than 2 runs."""
+    ra, rb = data["rows"].get(f"{a}/{demos}"), data["rows"].get(f"{b}/{demos}")
+    if not ra or not rb:
+        return None
+    by_a = {(e["seed"], e.get("run", 0)): e for e in ra["per_seed"]}
+    both = [(by_a[k], e) for e in rb["per_seed"] if (k := (e["seed"], e.get("run", 0))) in by_a]
+    if len(both) < 2:
+        return None
+    return {part: paired_difference([task_mean(x, part) for x, _ in both], [task_mean(y, part) for _, y in both])
+            for part in ("new", "old")}
 
 
 def interval(s):
