@@ -29,7 +29,7 @@ def stub_cosine(num_steps):
     raise NotImplementedError  # YOUR CODE HERE
 
 
-def stub_ddim(eps, t, prev_t, x_t, alphas_cumprod):
+def stub_ddim(eps, t, x_t, prev_t, alphas_cumprod):
     """The notebook's stub."""
     raise NotImplementedError  # YOUR CODE HERE
 
@@ -90,7 +90,7 @@ def ddim_variant(ab_t=lambda ab, t: ab[t], ab_prev=lambda ab, t, p: ab[p] if p >
     """A DDIM step built from the equation, with one of the usual mistakes switched in."""
     r = torch.sqrt if roots else (lambda v: v)
 
-    def step(eps, t, prev_t, x_t, alphas_cumprod):
+    def step(eps, t, x_t, prev_t, alphas_cumprod):
         a_t, a_prev = ab_t(alphas_cumprod, t), ab_prev(alphas_cumprod, t, prev_t)
         x0 = (x_t - r(1 - a_t) * eps) / r(a_t)
         return r(a_prev) * x0 + r(1 - a_prev) * eps if second_line else x0
@@ -104,7 +104,7 @@ def alpha(ab, t):  # α_t = ᾱ_t / ᾱ_{t-1}
 def test_ddim_reference_and_a_rewritten_step_pass():
     assert "match" in ex.check_ddim_step.strict_check(solutions.ddim_step)
 
-    def rewritten(eps, t, prev_t, x_t, ab):  # the same step, as x_t and ε coefficients, in float64
+    def rewritten(eps, t, x_t, prev_t, ab):  # the same step, as x_t and ε coefficients, in float64
         a, p = ab[t].double(), (ab[prev_t].double() if prev_t >= 0 else torch.tensor(1.0, dtype=torch.float64))
         return ((p / a).sqrt() * x_t + ((1 - p).sqrt() - (p * (1 - a) / a).sqrt()) * eps).float()
     ex.check_ddim_step.strict_check(rewritten)
@@ -117,7 +117,7 @@ def test_reference_ddim_loop_equals_schedule_sample():
     ts = sched.timesteps(10)
     x = x_T
     for i, t in enumerate(ts):
-        x = solutions.ddim_step(eps_fn(x, t), t, ts[i + 1] if i + 1 < len(ts) else -1, x, sched.alphas_cumprod)
+        x = solutions.ddim_step(eps_fn(x, t), t, x, ts[i + 1] if i + 1 < len(ts) else -1, sched.alphas_cumprod)
     assert torch.allclose(x, sched.sample(eps_fn, x_T, "ddim", num_steps=10), atol=1e-5)
 
 
@@ -139,17 +139,17 @@ def test_ddim_wrong_answers_get_their_hint(answer, hint):
 
 
 def test_ddim_mixed_coefficients_and_sign_get_their_hint():
-    def mixed(eps, t, prev_t, x_t, ab):  # √(1-ᾱ_t) where √(1-ᾱ_prev) belongs
+    def mixed(eps, t, x_t, prev_t, ab):  # √(1-ᾱ_t) where √(1-ᾱ_prev) belongs
         a_t, a_p = ab[t], (ab[prev_t] if prev_t >= 0 else torch.tensor(1.0))
         x0 = (x_t - (1 - a_t).sqrt() * eps) / a_t.sqrt()
         return a_p.sqrt() * x0 + (1 - a_t).sqrt() * eps
 
-    def plus(eps, t, prev_t, x_t, ab):
+    def plus(eps, t, x_t, prev_t, ab):
         a_t, a_p = ab[t], (ab[prev_t] if prev_t >= 0 else torch.tensor(1.0))
         x0 = (x_t + (1 - a_t).sqrt() * eps) / a_t.sqrt()
         return a_p.sqrt() * x0 + (1 - a_p).sqrt() * eps
 
-    def ddpm_mean(eps, t, prev_t, x_t, ab):
+    def ddpm_mean(eps, t, x_t, prev_t, ab):
         return NoiseSchedule(100, "linear" if ab[0] > 0.9999 else "squaredcos_cap_v2", clip_sample=False).ddpm_step(
             eps, t, x_t, prev_t=prev_t, noise=torch.zeros_like(x_t))
 
@@ -161,7 +161,7 @@ def test_ddim_mixed_coefficients_and_sign_get_their_hint():
 
 def test_ddim_wrong_shape_and_crash():
     with pytest.raises(ExerciseError, match="shape"):
-        ex.check_ddim_step.strict_check(lambda eps, t, p, x, ab: solutions.ddim_step(eps, t, p, x, ab)[:1])
+        ex.check_ddim_step.strict_check(lambda eps, t, x, p, ab: solutions.ddim_step(eps, t, x, p, ab)[:1])
     with pytest.raises(ExerciseError, match="raised ZeroDivisionError"):
         ex.check_ddim_step.strict_check(lambda *a: 1 / 0)
 

@@ -4,7 +4,7 @@ reverse DDPM step and one DDIM step.
     check_cosine_alphas_cumprod(fn)  cosine_alphas_cumprod(num_steps) -> ᾱ_t, t = 0..num_steps-1
     check_q_sample(q_sample)         q_sample(x0, t, noise, alphas_cumprod) -> x_t
     check_ddpm_step(ddpm_step)       ddpm_step(eps, t, x_t, alphas_cumprod, noise) -> x_{t-1}
-    check_ddim_step(ddim_step)       ddim_step(eps, t, prev_t, x_t, alphas_cumprod) -> x_{prev_t}
+    check_ddim_step(ddim_step)       ddim_step(eps, t, x_t, prev_t, alphas_cumprod) -> x_{prev_t}
 
 Each is compared with `fdp_lite.diffusion.NoiseSchedule` on random inputs and edge cases (the
 reverse steps without clipping the predicted clean sample, i.e. `NoiseSchedule(clip_sample=False)`).
@@ -254,7 +254,7 @@ def _ddim_cases(trials, g):
           '24 DDIM steps (η = 0) against NoiseSchedule.ddim_step: prev_t = -1, t = 99, jumps like 99 → 0, '
           '(B, 2) and (B, H, D), cosine and linear')
 def check_ddim_step(ddim_step, trials=24, seed=0):
-    """Compare ddim_step(eps, t, prev_t, x_t, alphas_cumprod) with NoiseSchedule(clip_sample=False).ddim_step."""
+    """Compare ddim_step(eps, t, x_t, prev_t, alphas_cumprod) (the argument order of NoiseSchedule.ddim_step) with NoiseSchedule(clip_sample=False).ddim_step."""
     name = "ddim_step"
     g = torch.Generator().manual_seed(seed)
     schedules = {s: NoiseSchedule(100, s, clip_sample=False) for s in ("squaredcos_cap_v2", "linear")}
@@ -265,7 +265,7 @@ def check_ddim_step(ddim_step, trials=24, seed=0):
         x_t = 1.5 * torch.randn(shape, generator=g)
         eps = torch.randn(shape, generator=g)
         want = sched.ddim_step(eps, t, x_t, prev_t)
-        got = _call(ddim_step, name, eps.clone(), t, prev_t, x_t.clone(), sched.alphas_cumprod.clone())
+        got = _call(ddim_step, name, eps.clone(), t, x_t.clone(), prev_t, sched.alphas_cumprod.clone())
         where = f"t = {t} → prev_t = {prev_t} ({kind} schedule, x_t of shape {tuple(shape)})"
         err = _compare(name, got, want, where)
         scale = max(1.0, float(want.abs().max()))

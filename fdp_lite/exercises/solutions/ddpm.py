@@ -32,7 +32,7 @@ def ddpm_step(eps, t, x_t, alphas_cumprod, noise):
     return mean + sigma_t * noise
 
 
-def ddim_step(eps, t, prev_t, x_t, alphas_cumprod):
+def ddim_step(eps, t, x_t, prev_t, alphas_cumprod):
     """x0_pred = (x_t - √(1-ᾱ_t) ε)/√ᾱ_t, then x_prev = √ᾱ_prev x0_pred + √(1-ᾱ_prev) ε (η = 0),
     ᾱ_prev = alphas_cumprod[prev_t], and ᾱ_{-1} = 1 for prev_t = -1 (the step lands on x0_pred)."""
     ab_t = alphas_cumprod[t]
