@@ -254,7 +254,8 @@ def _ddim_cases(trials, g):
           '24 DDIM steps (η = 0) against NoiseSchedule.ddim_step: prev_t = -1, t = 99, jumps like 99 → 0, '
           '(B, 2) and (B, H, D), cosine and linear')
 def check_ddim_step(ddim_step, trials=24, seed=0):
-    """Compare ddim_step(eps, t, x_t, prev_t, alphas_cumprod) (the argument order of NoiseSchedule.ddim_step) with NoiseSchedule(clip_sample=False).ddim_step."""
+    """Compare ddim_step(eps, t, x_t, prev_t, alphas_cumprod) (NoiseSchedule.ddim_step's order) with
+    NoiseSchedule(clip_sample=False).ddim_step."""
     name = "ddim_step"
     g = torch.Generator().manual_seed(seed)
     schedules = {s: NoiseSchedule(100, s, clip_sample=False) for s in ("squaredcos_cap_v2", "linear")}
