@@ -236,7 +236,7 @@ def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
         starts = range(0, len(obs) - H + 1)
         return np.stack([obs[s:s + To] for s in starts]), np.stack([action[s:s + H] for s in starts])
 
-    with pytest.raises(ExerciseError, match="expected .* = T - H \\+ To \\+ Ta - 1"):
+    with pytest.raises(ExerciseError, match="expected .* = L - H \\+ To \\+ Ta - 1"):
         ex.check_window_episode.strict_check(no_padding)
 
     def zero_padding(obs, action, To, H, Ta):

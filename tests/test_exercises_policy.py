@@ -10,13 +10,13 @@ from fdp_lite.exercises.solutions import policy as solutions_policy
 def test_accepts_the_reference_and_a_hand_written_queue():
     assert ex.check_executed_actions.strict_check(solutions_policy.executed_actions)
 
-    def queue(chunks, To, Ta, T):  # the loop a learner would write
+    def queue(chunks, To, Ta, L):  # the loop a learner would write
         out = []
         for chunk in chunks:
             for a in chunk[To - 1:To - 1 + Ta]:
-                if len(out) < T:
+                if len(out) < L:
                     out.append(a)
-        return np.array(out).reshape(T, chunks.shape[-1])
+        return np.array(out).reshape(L, chunks.shape[-1])
 
     assert ex.check_executed_actions.strict_check(queue)
 
@@ -27,10 +27,10 @@ def test_reference_on_a_small_case():
 
 
 @pytest.mark.parametrize("wrong, hint", [
-    (lambda c, To, Ta, T: c[:, :Ta].reshape(-1, c.shape[-1])[:T], "starts at To-1"),
-    (lambda c, To, Ta, T: c[::-1, To - 1:To - 1 + Ta].reshape(-1, c.shape[-1])[:T], "reverse order"),
-    (lambda c, To, Ta, T: c[:, To - 1:To - 1 + Ta].reshape(-1, c.shape[-1]), "stop after T"),
-    (lambda c, To, Ta, T: c[:, To - 1:To - 1 + Ta].reshape(-1, c.shape[-1])[:T] + 1.0, "differs"),
+    (lambda c, To, Ta, L: c[:, :Ta].reshape(-1, c.shape[-1])[:L], "starts at To-1"),
+    (lambda c, To, Ta, L: c[::-1, To - 1:To - 1 + Ta].reshape(-1, c.shape[-1])[:L], "reverse order"),
+    (lambda c, To, Ta, L: c[:, To - 1:To - 1 + Ta].reshape(-1, c.shape[-1]), "stop after L"),
+    (lambda c, To, Ta, L: c[:, To - 1:To - 1 + Ta].reshape(-1, c.shape[-1])[:L] + 1.0, "differs"),
 ])
 def test_rejects_wrong_answers_with_a_hint(wrong, hint):
     with pytest.raises(ExerciseError, match=hint):
@@ -38,7 +38,7 @@ def test_rejects_wrong_answers_with_a_hint(wrong, hint):
 
 
 def test_reports_a_crash_as_an_exercise_error():
-    def crash(chunks, To, Ta, T):
+    def crash(chunks, To, Ta, L):
         raise RuntimeError("boom")
 
     with pytest.raises(ExerciseError, match="raised RuntimeError: boom"):

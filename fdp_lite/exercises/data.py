@@ -2,11 +2,11 @@
 min/max normalizer's statistics.
 
     check_window_episode(window_episode)
-        window_episode(obs (T, Do), action (T, Da), To, H, Ta) -> (obs windows (N, To, Do),
+        window_episode(obs (L, Do), action (L, Da), To, H, Ta) -> (obs windows (N, To, Do),
                                                                   action windows (N, H, Da))
 
 Compared with `fdp_lite.data.window_episode` on random episodes and window sizes: one window per
-start s = -(To-1) .. T-H+Ta-1, steps s .. s+H-1, the first / last frame repeated outside the
+start s = -(To-1) .. L-H+Ta-1, steps s .. s+H-1, the first / last frame repeated outside the
 episode (Diffusion Policy's padding).
 
     check_minmax_scale_offset(minmax_scale_offset)
@@ -41,14 +41,14 @@ def check_window_episode(fn, trials=20, seed=0):
     rng = np.random.default_rng(seed)
     cases = [(24, 2, 16, 8)] + [(int(rng.integers(16, 60)), int(rng.integers(1, 4)), int(rng.choice([8, 16])), None)
                                 for _ in range(trials - 1)]
-    for T, To, H, Ta in cases:
+    for L, To, H, Ta in cases:
         Ta = Ta or int(rng.integers(1, H - To + 2))
-        T = max(T, H)
+        L = max(L, H)
         Do, Da = int(rng.integers(2, 6)), int(rng.integers(1, 4))
-        obs = rng.normal(size=(T, Do)).astype(np.float32)
-        action = rng.normal(size=(T, Da)).astype(np.float32)
+        obs = rng.normal(size=(L, Do)).astype(np.float32)
+        action = rng.normal(size=(L, Da)).astype(np.float32)
         want_o, want_a = data.window_episode(obs, action, To, H, Ta)
-        case = f"T={T}, To={To}, H={H}, Ta={Ta}"
+        case = f"L={L}, To={To}, H={H}, Ta={Ta}"
         try:
             out = fn(obs.copy(), action.copy(), To, H, Ta)
         except Exception as exc:
@@ -60,8 +60,8 @@ def check_window_episode(fn, trials=20, seed=0):
         n = len(want_o)
         expect(len(got_o) == n and len(got_a) == n, name,
                f"{case}: got {len(got_o)} obs windows and {len(got_a)} action windows, "
-               f"expected {n} = T - H + To + Ta - 1 "
-               f"(one per start s = -(To-1) .. T-H+Ta-1)")
+               f"expected {n} = L - H + To + Ta - 1 "
+               f"(one per start s = -(To-1) .. L-H+Ta-1)")
         expect(got_o.shape == want_o.shape, name,
                f"{case}: obs windows: got shape {got_o.shape}, expected {want_o.shape} "
                "(N, To, Do): the first To steps of each window")
@@ -72,7 +72,7 @@ def check_window_episode(fn, trials=20, seed=0):
             i = bad[0]
             where = ("the first window (start -(To-1)): pad the start by repeating the first frame"
                      if i == 0 and To > 1 else
-                     "the last windows: pad the end by repeating the last frame (clamp indices to T-1)"
+                     "the last windows: pad the end by repeating the last frame (clamp indices to L-1)"
                      if i >= n - (Ta - 1) else
                      f"window {i} (start {i - (To - 1)}): it should hold steps start .. start+H-1")
             raise ExerciseError(f"exercise '{name}': {case}: {len(bad)} of {n} windows differ, first at {where}")
