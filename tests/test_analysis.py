@@ -54,6 +54,11 @@ def test_upcycle_router_check_accepts_the_reference_and_names_each_mistake():
     with pytest.raises(ex.ExerciseError, match=r"expected \(3, 8\) and \(3,\)"):
         ex.check_upcycle_router.strict_check(lambda w, b, s, d: (w, b))
 
+    def dead_copy(w, b, s, d):  # the function is preserved, but the copy never gets weight (nor a gradient)
+        return torch.cat([w, w[s:s + 1]]), torch.cat([b, torch.tensor([-1e9])])
+    with pytest.raises(ex.ExerciseError, match="must share the source's weight .* no gradient"):
+        ex.check_upcycle_router.strict_check(dead_copy)
+
 
 def test_retention_term_check_accepts_the_reference_and_names_each_mistake():
     assert ex.check_retention_term.strict_check(solutions_upcycling.retention_term)

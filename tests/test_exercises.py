@@ -134,8 +134,27 @@ def _divide_by_zero(x):
         return 2 / (hi - lo), -(hi + lo) / (hi - lo)
 
 
+def _threshold(on_full_range=False, strict=True):
+    def scale_offset(x):
+        lo, hi = x.min(0), x.max(0)
+        half = (hi - lo) / 2
+        spread = hi - lo if on_full_range else half
+        changing = spread > 1e-4 if strict else spread >= 1e-4
+        scale = np.where(changing, 1 / np.maximum(half, 1e-4), 1.0)
+        return scale, -(lo + half) * scale
+    return scale_offset
+
+
+def _one_over_range(x):
+    lo, hi = x.min(0), x.max(0)
+    scale = np.where((hi - lo) / 2 > 1e-4, 1 / np.maximum(hi - lo, 1e-4), 1.0)
+    return scale, -(lo + (hi - lo) / 2) * scale
+
+
 @pytest.mark.parametrize("wrong, hint", [(_zero_one, r"\[0, 1\]"), (_no_constant_case, "constant one"),
-                                         (_standardise, "standardises"), (_divide_by_zero, "never changes")])
+                                         (_standardise, "standardises"), (_divide_by_zero, "never changes"),
+                                         (_threshold(on_full_range=True), "not on max - min"),
+                                         (_threshold(strict=False), "strict"), (_one_over_range, r"\[-0.5, 0.5\]")])
 def test_minmax_scale_offset_rejects_typical_mistakes(wrong, hint):
     with pytest.raises(ExerciseError, match=hint):
         ex_data.check_minmax_scale_offset.strict_check(wrong)

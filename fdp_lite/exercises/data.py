@@ -85,7 +85,10 @@ def check_minmax_scale_offset(fn, trials=20, seed=0):
     """Compare fn(x (N, D)) -> (scale, offset) with the library Normalizer's statistics, to 1e-5."""
     name = "minmax_scale_offset"
     rng = np.random.default_rng(seed)
-    cases = [np.array([[0.0, 2.0], [1.0, 2.0], [0.5, 2.0]]), np.array([[3.0, -1.0]])]  # a constant dim; one row
+    cases = [np.array([[0.0, 2.0], [1.0, 2.0], [0.5, 2.0]]), np.array([[3.0, -1.0]]),  # a constant dim; one row
+             # half-ranges 0.7e-4 (constant: <= 1e-4, though its full range is above it), 1.5e-4 (not constant)
+             # and exactly 1e-4 (constant: the threshold is strict)
+             np.array([[0.0, 0.0, 1.0, 0.0], [1.4e-4, 3e-4, 2.0, 2e-4], [0.5e-4, 1e-4, 1.5, 1e-4]])]
     for _ in range(trials - len(cases)):
         n, d = int(rng.integers(2, 51)), int(rng.integers(1, 10))
         x = rng.normal(size=(n, d)) * rng.uniform(0.01, 5, size=d) + rng.normal(size=d) * 3
@@ -123,11 +126,22 @@ def check_minmax_scale_offset(fn, trials=20, seed=0):
             hint = "that maps to [0, 1]; the policies work in [-1, 1]: min -> -1, max -> +1"
         elif np.allclose(m_lo, 1, atol=1e-4) or np.allclose(m_hi, -1, atol=1e-4):
             hint = "min and max come out swapped: check the offset's sign (offset = -(min + half) * scale)"
+        elif np.allclose(got_s[~const], want_s[~const] / 2, rtol=1e-4):
+            hint = "that is 1 / (max - min), which maps to [-0.5, 0.5]; divide by the half-range (max - min) / 2"
         elif np.allclose(got_s[~const], want_s[~const], rtol=1e-4) and not np.allclose(got_o[~const], want_o[~const]):
             hint = "the scale is right, the offset is not: the centre (min + max)/2 must map to 0"
         elif np.allclose(got_s[~const], want_s[~const], rtol=1e-4):
-            hint = ("the changing dimensions are right; a constant one (half-range <= 1e-4) keeps scale 1 and "
-                    "maps its value to 0 (offset = -value)")
+            half = (hi - lo) / 2
+            wrong = const & ~np.isclose(got_s, want_s, rtol=1e-4)  # constant dims you scaled
+            if wrong.any() and np.allclose(half[wrong], 1e-4, rtol=1e-6):
+                hint = ("a half-range of exactly 1e-4 counts as constant: the test is half-range > 1e-4 (strict), "
+                        "not >=")
+            elif wrong.any() and (half[wrong] * 2 > 1e-4).all():
+                hint = ("a dimension is constant when its *half*-range (max - min) / 2 is <= 1e-4 (here one with "
+                        "half-range 0.7e-4): the threshold is on the half-range, not on max - min")
+            else:
+                hint = ("the changing dimensions are right; a constant one (half-range <= 1e-4) keeps scale 1 and "
+                        "maps its value to 0 (offset = -value)")
         elif np.allclose(mapped.mean(0)[~const], 0, atol=1e-4):
             hint = "that standardises (mean 0); a min/max normalizer maps min -> -1 and max -> +1"
         else:

@@ -146,6 +146,16 @@ def check_upcycle_router(fn, policy=None, seed=0):
                             "the composed prediction must not change: Σ_i w_i ε_i before = after")
                 raise ExerciseError(f"exercise '{name}': for {what}: the upcycled policy's chunks differ from the "
                                     f"old policy's by {err:.3g} (expected <= {TOL}). Hint: {hint}.")
+            with torch.no_grad():  # the function is preserved; now the copy must be alive: half the source's weight
+                before, after = pol.weights(obs), _with_router(pol, source, w, b).weights(obs)
+            half = before[:, source] / 2
+            if not (torch.allclose(after[:, source], half, atol=1e-5) and torch.allclose(after[:, k], half, atol=1e-5)):
+                raise ExerciseError(
+                    f"exercise '{name}': for {what}: the chunks are unchanged, but the source and its copy get weights "
+                    f"{float(after[0, source]):.3g} and {float(after[0, k]):.3g} (first observation), expected "
+                    f"{float(half[0]):.3g} each: the two must share the source's weight {float(before[0, source]):.3g}. "
+                    f"Hint: a copy with (almost) no weight leaves the function alone but gets (almost) no gradient, so "
+                    f"adaptation could never train it; give both logits the same value, log 2 below the source's.")
     return passed(f"{len(cases)} policies: the upcycled policy samples the old policy's chunks to {TOL}")
 
 
