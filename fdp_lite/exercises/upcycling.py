@@ -151,9 +151,10 @@ def check_upcycle_router(fn, policy=None, seed=0):
             half = before[:, source] / 2
             if not (torch.allclose(after[:, source], half, atol=1e-5) and torch.allclose(after[:, k], half, atol=1e-5)):
                 raise ExerciseError(
-                    f"exercise '{name}': for {what}: the chunks are unchanged, but the source and its copy get weights "
-                    f"{float(after[0, source]):.3g} and {float(after[0, k]):.3g} (first observation), expected "
-                    f"{float(half[0]):.3g} each: the two must share the source's weight {float(before[0, source]):.3g}. "
+                    f"exercise '{name}': for {what}: the chunks are unchanged, but the source and its copy get "
+                    f"weights {float(after[0, source]):.3g} and {float(after[0, k]):.3g} (first observation), expected "
+                    f"{float(half[0]):.3g} each: the two must share the source's weight "
+                    f"{float(before[0, source]):.3g}. "
                     f"Hint: a copy with (almost) no weight leaves the function alone but gets (almost) no gradient, so "
                     f"adaptation could never train it; give both logits the same value, log 2 below the source's.")
     return passed(f"{len(cases)} policies: the upcycled policy samples the old policy's chunks to {TOL}")
