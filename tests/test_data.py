@@ -229,18 +229,35 @@ def test_collect_with_the_experts_mode_fixed_keeps_the_seeds_and_names_its_file(
 def test_the_window_exercise_accepts_the_reference_and_explains_mistakes():
     from fdp_lite.exercises import ExerciseError
     from fdp_lite.exercises import data as ex
+    from fdp_lite.exercises.solutions import data as solution
 
-    assert ex.check_window_episode.strict_check(data.window_episode)
+    assert ex.check_window_episode.strict_check(solution.window_episode)
+    with pytest.raises(ExerciseError, match="calls fdp_lite.data.windows.window_episode, the function it is compared"):
+        ex.check_window_episode.strict_check(data.window_episode)  # the library's own: not an answer
+
+    def at_least_h(obs, action, To, H, Ta):  # no window for an episode shorter than H
+        o, a = solution.window_episode(obs, action, To, H, Ta)
+        return (o, a) if len(obs) >= H else (o[:0], a[:0])
+
+    with pytest.raises(ExerciseError, match=r"L=5, To=2, H=16, Ta=8: got 0 obs windows .* at least one"):
+        ex.check_window_episode.strict_check(at_least_h)
+
+    def one_step_late(obs, action, To, H, Ta):  # the observations of steps s+1 .. s+To
+        return solution.window_episode(np.concatenate([obs[1:], obs[-1:]]), action, To, H, Ta)[0], \
+            solution.window_episode(obs, action, To, H, Ta)[1]
+
+    with pytest.raises(ExerciseError, match="observation windows are one step late"):
+        ex.check_window_episode.strict_check(one_step_late)
 
     def no_padding(obs, action, To, H, Ta):  # windows only where the episode is long enough
         starts = range(0, len(obs) - H + 1)
         return np.stack([obs[s:s + To] for s in starts]), np.stack([action[s:s + H] for s in starts])
 
-    with pytest.raises(ExerciseError, match="expected .* = L - H \\+ To \\+ Ta - 1"):
+    with pytest.raises(ExerciseError, match=r"expected .* = max\(1, L - H \+ To \+ Ta - 1\)"):
         ex.check_window_episode.strict_check(no_padding)
 
     def zero_padding(obs, action, To, H, Ta):
-        o, a = data.window_episode(obs, action, To, H, Ta)
+        o, a = solution.window_episode(obs, action, To, H, Ta)
         a = a.copy()
         a[-1, -1] = 0
         return o, a

@@ -234,8 +234,8 @@ def test_grade_list_names_every_exercise(capsys):
 
 # -- more typical mistakes for the exercises whose own test files name only two -----------------------
 def test_window_episode_names_a_start_padding_mistake():
-    from fdp_lite import data
     from fdp_lite.exercises import data as ex
+    from fdp_lite.exercises.solutions import data
 
     def no_start_padding(obs, action, To, H, Ta):  # starts at 0: the first To-1 windows are missing
         o, a = data.window_episode(obs, action, To, H, Ta)

@@ -45,6 +45,14 @@ def test_accepts_the_reference_and_a_hand_written_loop():
     assert ex.check_sample_ddim.strict_check(hand_written, policy=small_fdp())
 
 
+def test_calling_the_function_it_is_compared_with_is_refused():
+    for call in (lambda p, o, n, g: p.sample(o, sampler="ddim", num_steps=n, generator=g),
+                 lambda p, o, n, g: p.predict_action(o, sampler="ddim", num_steps=n, generator=g)):
+        with pytest.raises(ExerciseError, match=r"calls fdp_lite\.policies\.base\.Policy\.\w+, the function it is "
+                                                r"compared with"):
+            ex.check_sample_ddim.strict_check(call)
+
+
 def test_reference_equals_policy_sample():
     policy = small_fdp(1)
     obs = torch.randn(5, 2, 4)

@@ -4,8 +4,8 @@ Windows (the paper's, from Diffusion Policy): To = 2 observations, H = 16 action
 Ta = 8 executed (chunk[To-1 : To-1+Ta]). A window starting at step s (possibly negative) covers
 steps s .. s+H-1 of its episode; indices outside the episode are clamped, i.e. the first / last
 frame is repeated. Starts run from -(To-1) (the first action is the first executed one, with the
-first observation repeated as history) to T-H+(Ta-1) (the last action is the last executed one):
-T - H + To + Ta - 1 windows per episode of T steps (at least one: a very short episode gives one
+first observation repeated as history) to L-H+(Ta-1) (the last action is the last executed one):
+L - H + To + Ta - 1 windows per episode of L steps (at least one: a very short episode gives one
 window, padded on both sides).
 """
 import numpy as np
@@ -14,17 +14,17 @@ import torch
 from .demos import as_demos
 
 
-def window_indices(T, To=2, H=16, Ta=8):
-    """(N, H) indices into an episode of T steps, one row per window, clamped to [0, T-1].
+def window_indices(L, To=2, H=16, Ta=8):
+    """(N, H) indices into an episode of L steps, one row per window, clamped to [0, L-1].
 
-    Starts s = -(To-1) .. T-H+Ta-1; row s holds clip(s .. s+H-1). The observation window is the
+    Starts s = -(To-1) .. L-H+Ta-1; row s holds clip(s .. s+H-1). The observation window is the
     first To columns, the action window all H.
     """
     _check_windows(To, H, Ta)
-    if T < 1:
-        raise ValueError(f"T: got {T}, expected an episode of >= 1 step")
-    starts = np.arange(-(To - 1), max(T - H + Ta - 1, -(To - 1)) + 1)
-    return np.clip(starts[:, None] + np.arange(H)[None, :], 0, T - 1)
+    if L < 1:
+        raise ValueError(f"L: got {L}, expected an episode of >= 1 step")
+    starts = np.arange(-(To - 1), max(L - H + Ta - 1, -(To - 1)) + 1)
+    return np.clip(starts[:, None] + np.arange(H)[None, :], 0, L - 1)
 
 
 def window_episode(obs, action, To=2, H=16, Ta=8):
@@ -32,7 +32,7 @@ def window_episode(obs, action, To=2, H=16, Ta=8):
     repeating the first / last frame (Diffusion Policy's windows; see the module docstring)."""
     obs, action = np.asarray(obs), np.asarray(action)
     if obs.ndim != 2 or action.ndim != 2 or len(obs) != len(action):
-        raise ValueError(f"obs, action: got shapes {obs.shape} and {action.shape}, expected (T, Do) and (T, Da)")
+        raise ValueError(f"obs, action: got shapes {obs.shape} and {action.shape}, expected (L, Do) and (L, Da)")
     idx = window_indices(len(obs), To, H, Ta)
     return obs[idx[:, :To]], action[idx]
 
@@ -61,8 +61,8 @@ class SequenceDataset(torch.utils.data.Dataset):
         self.n_obs_steps, self.horizon, self.n_action_steps = n_obs_steps, horizon, n_action_steps
         d = self.demos
         rows, episode = [], []
-        for i, (a, T) in enumerate(zip(d.episode_starts, d.episode_lengths)):
-            idx = window_indices(int(T), n_obs_steps, horizon, n_action_steps) + a
+        for i, (a, L) in enumerate(zip(d.episode_starts, d.episode_lengths)):
+            idx = window_indices(int(L), n_obs_steps, horizon, n_action_steps) + a
             rows.append(idx)
             episode.append(np.full(len(idx), i))
         self.index = torch.as_tensor(np.concatenate(rows))  # (N, H) rows into the flat arrays

@@ -21,6 +21,7 @@ import functools
 import inspect
 import json
 import os
+import sys
 import textwrap
 
 # every exercise of the course, name -> wrapped check (filled in as the check modules are imported)
@@ -44,6 +45,29 @@ def passed(detail=""):
 def expect(condition, name, message):
     if not condition:
         raise ExerciseError(f"exercise '{name}': {message}")
+
+
+def refuse_calls(name, call, *compared_with):
+    """`call()`, watching which Python functions it enters: an ExerciseError when it runs one of
+    `compared_with` (the library function an exercise is checked against: calling it is not an
+    answer), else what `call()` returned."""
+    codes = {getattr(inspect.unwrap(f), "__code__", None) for f in compared_with} - {None}  # past decorators
+    seen = []
+
+    def watch(frame, event, arg):
+        if event == "call" and frame.f_code in codes:
+            seen.append(f"{frame.f_globals.get('__name__', '?')}.{frame.f_code.co_qualname}")
+
+    old = sys.getprofile()
+    sys.setprofile(watch)
+    try:
+        out = call()
+    finally:
+        sys.setprofile(old)
+    if seen:
+        raise ExerciseError(f"exercise '{name}': your function calls {seen[0]}, the function it is compared with; "
+                            f"calling it is not an answer: write the steps yourself")
+    return out
 
 
 def is_stub(fn):

@@ -20,7 +20,7 @@ import torch
 
 from .. import data
 from ..normalizer import Normalizer
-from ._check import ExerciseError, exercise, expect, passed
+from ._check import ExerciseError, exercise, expect, passed, refuse_calls
 from .solutions import data as solutions
 
 
@@ -39,18 +39,20 @@ def check_window_episode(fn, trials=20, seed=0):
     """Compare the learner's window_episode(obs, action, To, H, Ta) with fdp_lite.data.window_episode."""
     name = "window_episode"
     rng = np.random.default_rng(seed)
-    cases = [(24, 2, 16, 8)] + [(int(rng.integers(16, 60)), int(rng.integers(1, 4)), int(rng.choice([8, 16])), None)
-                                for _ in range(trials - 1)]
+    cases = [(24, 2, 16, 8), (5, 2, 16, 8), (3, 1, 8, 4)]  # the course's windows; episodes shorter than H
+    cases += [(int(rng.integers(16, 60)), int(rng.integers(1, 4)), int(rng.choice([8, 16])), None)
+              for _ in range(trials - len(cases))]
     for L, To, H, Ta in cases:
         Ta = Ta or int(rng.integers(1, H - To + 2))
-        L = max(L, H)
         Do, Da = int(rng.integers(2, 6)), int(rng.integers(1, 4))
         obs = rng.normal(size=(L, Do)).astype(np.float32)
         action = rng.normal(size=(L, Da)).astype(np.float32)
         want_o, want_a = data.window_episode(obs, action, To, H, Ta)
         case = f"L={L}, To={To}, H={H}, Ta={Ta}"
         try:
-            out = fn(obs.copy(), action.copy(), To, H, Ta)
+            out = refuse_calls(name, lambda: fn(obs.copy(), action.copy(), To, H, Ta), data.window_episode)
+        except ExerciseError:
+            raise
         except Exception as exc:
             raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: "
                                 f"{exc} ({case})") from exc
@@ -60,14 +62,21 @@ def check_window_episode(fn, trials=20, seed=0):
         n = len(want_o)
         expect(len(got_o) == n and len(got_a) == n, name,
                f"{case}: got {len(got_o)} obs windows and {len(got_a)} action windows, "
-               f"expected {n} = L - H + To + Ta - 1 "
-               f"(one per start s = -(To-1) .. L-H+Ta-1)")
+               f"expected {n} = max(1, L - H + To + Ta - 1) "
+               f"(one per start s = -(To-1) .. L-H+Ta-1; at least one, for an episode shorter than H)")
         expect(got_o.shape == want_o.shape, name,
                f"{case}: obs windows: got shape {got_o.shape}, expected {want_o.shape} "
                "(N, To, Do): the first To steps of each window")
         expect(got_a.shape == want_a.shape, name, f"{case}: action windows: got shape {got_a.shape}, "
                f"expected {want_a.shape} (N, H, Da)")
         bad = [i for i in range(n) if not (np.allclose(got_o[i], want_o[i]) and np.allclose(got_a[i], want_a[i]))]
+        if bad and np.allclose(got_a, want_a):  # the actions are right: are the observations one step off?
+            for shift, words in ((1, "one step late"), (-1, "one step early")):
+                moved = obs[np.clip(np.arange(L) + shift, 0, L - 1)]
+                if np.allclose(got_o, data.window_episode(moved, action, To, H, Ta)[0]):
+                    raise ExerciseError(f"exercise '{name}': {case}: the action windows are right, the observation "
+                                        f"windows are {words}: a window starting at step s holds the observations "
+                                        f"of steps s .. s+To-1, the To newest ones when its first action is taken")
         if bad:
             i = bad[0]
             where = ("the first window (start -(To-1)): pad the start by repeating the first frame"

@@ -21,7 +21,8 @@ import torch
 
 from ..evaluate import wilson_interval
 from ..policies import FactorizedDiffusionPolicy, PolicyConfig
-from ._check import ExerciseError, exercise, expect, passed
+from ..policies.base import Policy
+from ._check import ExerciseError, exercise, expect, passed, refuse_calls
 from .solutions import multitask as solutions
 
 TOL = 1e-5
@@ -127,7 +128,10 @@ def check_sample_ddim(fn, policy=None, num_steps=(10, 4), seed=0, batch=4):
                     f"(K={pol.num_components}, router {c.router_mode}, obs {tuple(obs.shape)}, {n} DDIM steps)")
             try:
                 with torch.no_grad():
-                    out = fn(pol, obs.clone(), n, torch.Generator().manual_seed(s))
+                    out = refuse_calls(name, lambda: fn(pol, obs.clone(), n, torch.Generator().manual_seed(s)),
+                                       Policy.sample, Policy.predict_action)
+            except ExerciseError:
+                raise
             except Exception as exc:
                 raise ExerciseError(f"exercise '{name}': your function raised {type(exc).__name__}: {exc} "
                                     f"for {what}") from exc

@@ -4,9 +4,10 @@ import numpy as np
 
 def window_episode(obs, action, To, H, Ta):
     """One episode (obs (L, Do), action (L, Da)) -> (obs windows (N, To, Do), action windows (N, H, Da)):
-    one window per start s = -(To-1) .. L-H+Ta-1, steps outside the episode clamped to 0 .. L-1."""
+    one window per start s = -(To-1) .. L-H+Ta-1 (at least one, for an episode shorter than H), steps
+    outside the episode clamped to 0 .. L-1."""
     L = len(obs)
-    starts = np.arange(-(To - 1), L - H + Ta)                        # s = -(To-1) .. L-H+Ta-1
+    starts = np.arange(-(To - 1), max(L - H + Ta, -(To - 1) + 1))    # s = -(To-1) .. L-H+Ta-1, at least one
     idx = np.clip(starts[:, None] + np.arange(H)[None, :], 0, L - 1)  # (N, H) steps, clamped = padded
     return obs[idx[:, :To]], action[idx]
 
