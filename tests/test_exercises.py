@@ -177,6 +177,7 @@ def _no_denominator(s, n, z=1.96):
     (_no_denominator, r"1 \+ z²/n"),
     (lambda s, n, z=1.96: (s / n, s / n), "centre"),
     (lambda s, n, z=1.96: 1 / 0, "raised ZeroDivisionError"),
+    (lambda s, n, z=1.96: solutions_multitask.wilson_interval(s, n), "use the z argument"),  # z hard-coded
 ])
 def test_wilson_interval_rejects_typical_mistakes(wrong, hint):
     with pytest.raises(ExerciseError, match=hint):

@@ -205,3 +205,31 @@ def test_points2d_frames_logs_one_frame_per_step(tmp_path, monkeypatch):
 def test_points2d_frames_rejects_bad_input(frames, steps, message):
     with pytest.raises(ValueError, match=message):
         plots.points2d_frames("bad", frames, steps=steps)
+
+
+def _alpha(ab, t):  # one step's α_t = ᾱ_t / ᾱ_{t-1}, element-wise for a tensor t
+    prev = torch.where(t > 0, ab[(t - 1).clamp(min=0)], torch.ones_like(ab[t]))
+    return ab[t] / prev
+
+
+def test_alpha_for_alpha_bar_and_a_clipped_ddim_step_get_their_hint():
+    def q_alpha(x0, t, noise, ab):  # one step's α_t where the jump to step t needs ᾱ_t
+        al = _alpha(ab, t).view(-1, *([1] * (x0.dim() - 1)))
+        return al.sqrt() * x0 + (1 - al).sqrt() * noise
+
+    def ddpm_alpha(eps, t, x_t, ab, noise):  # β_t/√(1-α_t) where β_t/√(1-ᾱ_t) belongs
+        al = _alpha(ab, torch.tensor(t))
+        ab_prev = ab[t - 1] if t > 0 else torch.tensor(1.0)
+        mean = (x_t - (1 - al) / (1 - al).sqrt() * eps) / al.sqrt()
+        return mean if t == 0 else mean + ((1 - al) * (1 - ab_prev) / (1 - ab[t])).sqrt() * noise
+
+    def ddim_clipped(eps, t, x_t, prev_t, ab):
+        a_t, a_p = ab[t], (ab[prev_t] if prev_t >= 0 else torch.tensor(1.0))
+        x0 = ((x_t - (1 - a_t).sqrt() * eps) / a_t.sqrt()).clamp(-1, 1)
+        return a_p.sqrt() * x0 + (1 - a_p).sqrt() * eps
+
+    for check, answer, hint in ((ex.check_q_sample, q_alpha, "the cumulative ᾱ_t = alphas_cumprod"),
+                                (ex.check_ddpm_step, ddpm_alpha, r"β_t/√\(1-ᾱ_t\), with the cumulative ᾱ_t"),
+                                (ex.check_ddim_step, ddim_clipped, "you clipped x0_pred")):
+        with pytest.raises(ExerciseError, match=hint):
+            check.strict_check(answer)

@@ -45,10 +45,10 @@ def test_masked_compose_inverted_mask_is_named_when_the_result_is_finite():
 
 # ------------------------------------------------------------------ 03: fdp_loss
 def _loss(policy, obs, action, noise, t, *, detach=True, weights=True, target="noise", scale_x0=True,
-          reduce="mean", no_grad_router=False, normalize=True):
+          reduce="mean", no_grad_router=False, normalize=True, detach_all=False):
     """Algorithm 1's loss, right by default; each keyword makes one typical mistake."""
     x0 = policy.normalizer.normalize(action, "action") if normalize else action
-    cond = policy.features(obs)
+    cond = policy.features(obs).detach() if detach_all else policy.features(obs)
     ab = policy.schedule.alphas_cumprod[t].view(-1, 1, 1)
     x_t = (ab.sqrt() if scale_x0 else 1.0) * x0 + (1 - ab).sqrt() * noise
     if no_grad_router:
@@ -82,6 +82,7 @@ def test_fdp_loss_accepts_the_reference_and_the_library_pieces():
     (dict(scale_x0=False), "scaled by √ᾱ_t"),
     (dict(no_grad_router=True), "the router got no gradient"),
     (dict(normalize=False), "normalizer.normalize"),
+    (dict(detach_all=True), "encoder got no gradient at all: you detached the features for every use"),
 ])
 def test_fdp_loss_rejects_wrong_answers_with_a_hint(mistake, hint):
     with pytest.raises(ExerciseError, match=hint):

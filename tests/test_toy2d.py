@@ -276,6 +276,13 @@ def test_poe_checks_accept_reference_and_reject_wrong():
     with pytest.raises(ExerciseError, match="weights"):
         ex_poe.check_product_of_gaussians.strict_check(unweighted)
 
+    for k, words in enumerate(("the mean's precisions are weighted too", "multiply by the new covariance",
+                               "not its covariance", "you divided by the weights", "not the inverse matrix")):
+        def variant(m1, c1, m2, c2, w1, w2, k=k):  # the check's own list of usual mistakes
+            return ex_poe._product_variants(m1, c1, m2, c2, w1, w2)[k][0]
+        with pytest.raises(ExerciseError, match=words):
+            ex_poe.check_product_of_gaussians.strict_check(variant)
+
     def normalized(fns, ws):
         return lambda x, t: sum(w * f(x, t) for w, f in zip(ws, fns)) / sum(ws)
 

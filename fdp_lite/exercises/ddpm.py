@@ -135,14 +135,24 @@ def check_q_sample(q_sample, trials=20, seed=0):
         if err > ATOL:
             ab = sched.alphas_cumprod[t].view(-1, *([1] * (x0.dim() - 1)))
             hint = ""
+            al = sched.alphas[t].view_as(ab)
             if torch.allclose(got, ab * x0 + (1 - ab) * noise, atol=ATOL):
                 hint = " Hint: the coefficients are square roots: √ᾱ_t and √(1-ᾱ_t)."
+            elif torch.allclose(got, al.sqrt() * x0 + (1 - al).sqrt() * noise, atol=ATOL):
+                hint = (" Hint: that uses α_t = 1 - β_t, one step's factor; q_sample jumps from x0 to step t in one "
+                        "go, with the cumulative ᾱ_t = alphas_cumprod[t].")
             elif torch.allclose(got, x0 + noise, atol=1e-3):
                 hint = " Hint: x0 must be scaled down by √ᾱ_t while the noise is scaled by √(1-ᾱ_t)."
             raise ExerciseError(f"exercise '{name}': trial {i} (t = {t.tolist()[:5]}...) differs from the reference "
                                 f"by up to {err:.3g} (tolerance {ATOL}).{hint}")
         worst = max(worst, err)
     return passed(f"{trials} random batches match NoiseSchedule.q_sample (max error {worst:.1e})")
+
+
+def _alpha_for_alpha_bar(sched, eps, t, x_t):
+    """DDPM's posterior mean with α_t where ᾱ_t belongs in the ε coefficient (noise-free part only)."""
+    alpha, beta = sched.alphas[t], 1 - sched.alphas[t]
+    return (x_t - beta / (1 - alpha).sqrt() * eps) / alpha.sqrt()
 
 
 @exercise('01', solutions.ddpm_step,
@@ -171,6 +181,9 @@ def check_ddpm_step(ddpm_step, trials=24, seed=0):
                 hint = " Hint: at t = 0 the step adds no noise (ᾱ_{-1} = 1) and returns the mean."
             elif torch.allclose(got - mean, (1 - sched.alphas[t]).sqrt() * noise, atol=1e-4):
                 hint = " Hint: the noise's std is the posterior one, √(β_t(1-ᾱ_{t-1})/(1-ᾱ_t)), not √β_t."
+            elif torch.allclose(got, _alpha_for_alpha_bar(sched, eps, t, x_t) + (want - mean), atol=1e-4):  # same noise
+                hint = (" Hint: the ε coefficient is β_t/√(1-ᾱ_t), with the cumulative ᾱ_t = alphas_cumprod[t], "
+                        "not α_t = 1 - β_t.")
             raise ExerciseError(f"exercise '{name}': at t = {t} your step differs from the reference "
                                 f"by up to {err:.3g}.{hint}")
         worst = max(worst, err)
@@ -228,6 +241,9 @@ def _ddim_hint(got, eps, t, prev_t, x_t, sched, close):
     if t > 0 and close(sched.ddpm_step(eps, t, x_t, prev_t=prev_t, noise=torch.zeros_like(x_t))):
         return (" Hint: that is DDPM's posterior mean; DDIM (η = 0) re-noises x0_pred with the same ε: "
                 "x_prev = √ᾱ_prev x0_pred + √(1-ᾱ_prev) ε.")
+    if close(a_prev.sqrt() * x0_pred.clamp(-1, 1) + (1 - a_prev).sqrt() * eps):
+        return (" Hint: you clipped x0_pred to [-1, 1]; this step does not clip (the check compares with "
+                "NoiseSchedule(clip_sample=False)): clipping is an option of the library's sampler, section 5.")
     return ""
 
 

@@ -365,13 +365,17 @@ def _grad_hint(got, want):
 
     bad = sorted({group(n) for n in want if not torch.allclose(got[n], want[n], atol=1e-6,
                                                                 rtol=1e-4)})
-    zero = {grp for grp in ("components", "router")
+    zero = {grp for grp in ("components", "router", "obs_encoder")
             if all(float(got[n].abs().max()) == 0 for n in got if group(n) == grp)}
     if "router" in zero:
         return (" Hint: the router got no gradient: keep the weights in the graph (no torch.no_grad(), no "
                 ".detach() on w): one backward pass trains the components and the router together.")
     if "components" in zero:
         return " Hint: the components got no gradient: do not detach their ε or compute it under torch.no_grad()."
+    if bad == ["obs_encoder"] and "obs_encoder" in zero:
+        return (" Hint: the observation encoder got no gradient at all: you detached the features for every use. "
+                "Detach them only where the router reads them (router(cond.detach())); the components must see "
+                "cond itself, so that the encoder trains through them.")
     if bad == ["obs_encoder"]:
         return (" Hint: only the observation encoder's gradient differs: the router must see cond.detach(), so "
                 "that its gradient does not flow into the observation features.")

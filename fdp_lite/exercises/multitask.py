@@ -153,6 +153,8 @@ def check_sample_ddim(fn, policy=None, num_steps=(10, 4), seed=0, batch=4):
 def _wilson_hint(fn_out, s, n, z):
     """The likeliest mistake behind a wrong interval."""
     low, high = fn_out
+    if z != 1.96 and all(math.isclose(g, w, abs_tol=1e-9) for g, w in zip(fn_out, wilson_interval(s, n, 1.96))):
+        return f"that is the 95% interval (z = 1.96) although z = {z} was passed: use the z argument"
     p = s / n
     wald = z * math.sqrt(p * (1 - p) / n)
     if math.isclose(low, max(0.0, p - wald), abs_tol=1e-9) and math.isclose(high, min(1.0, p + wald), abs_tol=1e-9):

@@ -29,6 +29,28 @@ def _random_cov(g, scale):
     return a @ a.T + 0.05 * scale**2 * torch.eye(2)
 
 
+def _product_variants(mu1, cov1, mu2, cov2, w1, w2):
+    """((mean, cov), hint) of the usual wrong products (the covariance-sum and plain-average ones are
+    named before these)."""
+    inv = torch.linalg.inv
+    p1, p2 = inv(cov1), inv(cov2)
+    cov = inv(w1 * p1 + w2 * p2)
+    div = inv(p1 / w1 + p2 / w2)
+    e1, e2 = 1 / cov1, 1 / cov2  # element-wise "inverses"
+    return [
+        ((cov @ (p1 @ mu1 + p2 @ mu2), cov),
+         "the covariance is right; the mean's precisions are weighted too: Λ⁻¹(w1 Σ1⁻¹ μ1 + w2 Σ2⁻¹ μ2)"),
+        ((w1 * p1 @ mu1 + w2 * p2 @ mu2, cov),
+         "the covariance is right; the mean is Λ⁻¹ times w1 Σ1⁻¹ μ1 + w2 Σ2⁻¹ μ2: multiply by the new covariance"),
+        ((cov @ (w1 * cov1 @ mu1 + w2 * cov2 @ mu2), cov),
+         "the covariance is right; the mean weighs each μ by its precision Σ⁻¹, not its covariance Σ"),
+        ((div @ (p1 @ mu1 / w1 + p2 @ mu2 / w2), div),
+         "you divided by the weights: N^w has precision w Σ⁻¹ (w times, so a larger w sharpens)"),
+        ((inv(w1 * e1 + w2 * e2) @ (w1 * e1 @ mu1 + w2 * e2 @ mu2), inv(w1 * e1 + w2 * e2)),
+         "1 / Σ element by element is not the inverse matrix: use torch.linalg.inv(Σ)"),
+    ]
+
+
 @exercise('02', solutions.product_of_gaussians,
           '20 random Gaussian pairs, half of them with weights, against the closed form')
 def check_product_of_gaussians(fn, trials=20, seed=0):
@@ -63,6 +85,9 @@ def check_product_of_gaussians(fn, trials=20, seed=0):
             elif i >= trials // 2 and torch.allclose(cov, _library_product(mu1, cov1, mu2, cov2)[1],
                                                      atol=1e-4):
                 hint = " Hint: the weights w1, w2 multiply each precision: N^w has precision w Σ⁻¹."
+            else:
+                hint = next((" Hint: " + h for (m, c), h in _product_variants(mu1, cov1, mu2, cov2, w1, w2)
+                             if torch.allclose(mean, m, atol=1e-4) and torch.allclose(cov, c, atol=1e-4)), "")
             raise ExerciseError(f"exercise '{name}': trial {i} (w = {w1:.2f}, {w2:.2f}) differs from the closed form "
                                 f"by up to {err:.3g}.{hint}")
         worst = max(worst, err)
