@@ -287,3 +287,17 @@ def test_the_2d_exercises_are_registered_with_their_notebooks():
     from fdp_lite.exercises._check import for_notebook
     assert [e.name for e in for_notebook("02")] == ["product_of_gaussians", "composed_eps", "ula_step"]
     assert [e.name for e in for_notebook("03")] == ["compose_eps", "affine_weights", "masked_compose", "fdp_loss"]
+
+
+def test_a_prediction_is_set_beside_the_measured_outcome(capsys):
+    from fdp_lite.exercises import predict
+
+    choices = ("better", "worse", "about the same")
+    assert predict.reveal("q", "worse", choices, "worse", because="gap +0.1")
+    assert "[as predicted] q: you predicted 'worse'; this run says 'worse' (gap +0.1)." in capsys.readouterr().out
+    assert not predict.reveal("q", "better", choices, "worse") and "[not as predicted]" in capsys.readouterr().out
+    assert not predict.reveal("q", None, choices, "worse") and "no prediction written down" in capsys.readouterr().out
+    with pytest.raises(ValueError, match=r"prediction: got 'faster', expected None or one of"):
+        predict.reveal("q", "faster", choices, "worse")
+    with pytest.raises(ValueError, match=r"outcome: got 'odd', expected one of"):
+        predict.reveal("q", None, choices, "odd")
