@@ -26,7 +26,7 @@ Strategies (`STRATEGIES`), as in the paper's adaptation study:
 - "new_module_paper" (SDP, MoDE, FDP): the paper's "+ New Module" as literally as its text allows.
   The text says: new components "initialized by copying weights from randomly selected existing
   modules", and "only ε_new and the new router are updated". It leaves open which router that is:
-  upcycling as the paper cites it (sparse upcycling) starts a new, randomly initialized router, so
+  sparse upcycling (Komatsuzaki et al., 2023) starts a new, randomly initialized router, so
   this strategy does (`fresh_router`, seeded), and copies a component drawn at random (seeded),
   where "new_module" copies the most used one and keeps the pretrained router with one more output
   (function-preserving). SDP and MoDE keep their gates, extended as by "new_module" (the paper's MoE
