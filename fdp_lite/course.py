@@ -138,7 +138,9 @@ def export_html(notebook_path, out_dir=None):
     for url in ("mathjax_url", "require_js_url", "widget_renderer_url", "jquery_url", "mermaid_js_url",
                 "mermaid_layout_elk_js_url", "jupyter_widgets_base_url"):
         setattr(exporter, url, "data:text/javascript,")
-    body, _ = exporter.from_notebook_node(nbformat.read(notebook_path, as_version=4))
+    # the markdown's figures (notebooks/figures/*.svg) are embedded from the course's notebook folder
+    body, _ = exporter.from_notebook_node(nbformat.read(notebook_path, as_version=4),
+                                          resources={"metadata": {"path": str(REPO / "notebooks")}})
     out = Path(out_dir) if out_dir else build_dir("html")
     page = out / f"{notebook_path.stem}.html"
     page.write_text(body, encoding="utf-8")

@@ -150,6 +150,27 @@ def test_an_exported_page_is_self_contained(tmp_path, notebook_runs):
     assert not outside, f"the page loads from the network: {outside[:5]}"
 
 
+def test_every_figure_a_notebook_shows_exists_and_an_exported_page_embeds_it(tmp_path):
+    """The markdown's figures (notebooks/figures/*.svg) exist, parse as SVG, and `course`'s HTML export
+    puts them in the page (no link to a file beside it)."""
+    import xml.dom.minidom
+
+    used = {}
+    for path in notebooks():
+        for cell in nbformat.read(path, as_version=4).cells:
+            if cell.cell_type == "markdown":
+                used.update({m: path for m in re.findall(r"\]\((figures/[^)]+\.svg)\)", cell.source)})
+    assert len(used) >= 3, used
+    for fig, path in used.items():
+        assert (path.parent / fig).exists(), f"{path.name} shows {fig}, which is not there"
+        assert xml.dom.minidom.parse(str(path.parent / fig)).documentElement.tagName == "svg"
+    fig, path = next(iter(used.items()))
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell(f"![a figure]({fig})")])
+    nbformat.write(nb, tmp_path / "figure.ipynb")
+    text = export_html(tmp_path / "figure.ipynb", tmp_path).read_text()
+    assert f'src="{fig}"' not in text and "data:image/svg+xml" in text
+
+
 def test_install_jupyter_settings_turns_off_news_and_update_checks(tmp_path):
     from fdp_lite.course import install_jupyter_settings
 

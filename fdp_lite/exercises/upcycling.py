@@ -3,7 +3,7 @@
     check_upcycle_router(upcycle_router, policy=None)
         upcycle_router(weight (K, h), bias (K,), source, divisor) -> (weight (K+1, h), bias (K+1,))
 
-The router's last layer maps hidden features to K logits, divided by `divisor` (softplus(T) +
+The router's last layer maps hidden features to K logits, divided by `divisor` (softplus(θ_τ) +
 0.01 with a learned temperature) before the softmax. Upcycling copies component `source` into a
 new component K; the learner writes the new last layer so that the composed policy is unchanged:
 the copy's row equals the source's, and both logits are lowered by log 2 (the bias by
@@ -62,8 +62,8 @@ ROUTER_HINTS = {
                 "both logits by log 2 (the bias by divisor * log 2) so that they share it",
     "copy only": "you lowered only the copy's logit: the source keeps more than its share; lower both the source's "
                  "and the copy's by log 2",
-    "no divisor": "the router divides its logits by `divisor` (softplus(T) + 0.01) before the softmax: to lower a "
-                  "logit by log 2, lower the bias by divisor * log 2",
+    "no divisor": "the router divides its logits by `divisor` (τ = softplus(θ_τ) + 0.01) before the softmax: to "
+                  "lower a logit by log 2, lower the bias by divisor * log 2",
     "halved": "halving the logits is what halves *raw* weights; under a softmax, lower both logits by log 2 instead",
 }
 

@@ -18,7 +18,7 @@ SUMS_TO_ONE = ("softmax", "uniform")  # router modes whose weights sum to 1
 
 
 class Router(nn.Module):
-    """Linear(in → hidden) → Mish → Linear(hidden → K); logits / (softplus(T) + 0.01) if learned.
+    """Linear(in → hidden) → Mish → Linear(hidden → K); logits / (softplus(θ_τ) + 0.01), θ_τ learned, if so set.
 
     Modes: 'softmax' (weights ≥ 0, sum 1), 'raw' (the logits), 'affine' (logits − mean + 1/K), and
     'uniform' (w_i = 1/K whatever the observation, no network: the control that asks whether the
@@ -41,7 +41,7 @@ class Router(nn.Module):
         self.temperature = nn.Parameter(torch.zeros(())) if learn_temperature else None
 
     def divisor(self):
-        """What the logits are divided by: softplus(T) + 0.01 with a learned temperature, else 1."""
+        """What the logits are divided by: softplus(θ_τ) + 0.01 with a learned temperature θ_τ, else 1."""
         return F.softplus(self.temperature) + 0.01 if self.temperature is not None else 1.0
 
     def logits(self, features):
