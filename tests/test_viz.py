@@ -59,6 +59,9 @@ def test_heatmap_and_bars_save(build_in_tmp):
     grid = np.outer(np.arange(4), np.arange(6)).astype(float)
     assert _rrd_ok(plots.heatmap("density", grid, extent=(-1, 1, -1, 1)).save())
     assert _rrd_ok(plots.bars("success", [0.2, 0.9, 0.5], ["dp", "fdp", "moe"]).save())
+    assert _rrd_ok(plots.bars("with whiskers", [0.2, 0.9], ["dp", "fdp"], intervals=[(0.1, 0.3), None]).save())
+    with pytest.raises(ValueError, match=r"intervals: got 1 intervals, expected one \(low, high\) or None per value"):
+        plots.bars("bad", [0.2, 0.9], intervals=[(0.1, 0.3)])
     rgb = plots.colormap(grid)
     assert rgb.shape == (4, 6, 3) and rgb.dtype == np.uint8
     assert tuple(rgb[0, 0]) == (68, 1, 84) and tuple(rgb[-1, -1]) == (253, 231, 37)  # viridis ends

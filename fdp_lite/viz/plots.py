@@ -347,19 +347,29 @@ def heatmap(name, grid, extent=None):
     return fig
 
 
-def bars(name, values, labels=None):
-    """Bar chart of `values` (1D), with `labels` naming each bar (listed in a text panel)."""
+def bars(name, values, labels=None, intervals=None):
+    """Bar chart of `values` (1D) in a 2D view: each bar is labelled on the chart with its name (from
+    `labels`) and value, and `intervals` (one (low, high) or None per bar) are drawn as whiskers."""
     values = _as_array(values, "values", ndim=1)
-    if labels is not None and len(labels) != len(values):
-        raise ValueError(f"labels: got {len(labels)} labels, expected one per value ({len(values)})")
-    fig = Figure(name, blueprint=rrb.Blueprint(
-        rrb.Horizontal(rrb.BarChartView(origin="/bars", name=str(name)),
-                       rrb.TextDocumentView(origin="/labels", name="bars"), column_shares=[3, 1]),
-        collapse_panels=True))
-    fig.log("bars", rr.BarChart(values.astype(np.float64), color=PALETTE[0]), static=True)
-    labels = [str(i) for i in range(len(values))] if labels is None else [str(x) for x in labels]
-    text = "\n".join(f"{i}: {lab} = {v:.4g}" for i, (lab, v) in enumerate(zip(labels, values)))
-    fig.log("labels", rr.TextDocument(text), static=True)
+    n = len(values)
+    if labels is not None and len(labels) != n:
+        raise ValueError(f"labels: got {len(labels)} labels, expected one per value ({n})")
+    if intervals is not None and len(intervals) != n:
+        raise ValueError(f"intervals: got {len(intervals)} intervals, expected one (low, high) or None per value ({n})")
+    labels = [str(i) for i in range(n)] if labels is None else [str(x) for x in labels]
+    whiskers = [(i, tuple(map(float, iv))) for i, iv in enumerate(intervals or []) if iv is not None and None not in iv]
+    top = max([abs(float(v)) for v in values] + [abs(x) for _, iv in whiskers for x in iv] + [1e-12])
+    step = 0.3 * top  # bars 0.2 * top wide, so that the chart is about as tall as three bars are wide
+    fig = _scatter_figure(name)
+    centres = [(i * step, -v / 2) for i, v in enumerate(values)]  # y up: the 2D view's y axis points down
+    fig.log("bars", rr.Boxes2D(centers=centres, half_sizes=[(0.1 * top, abs(v) / 2) for v in values],
+                               colors=[PALETTE[i % len(PALETTE)] for i in range(n)],
+                               labels=[f"{lab}: {v:.3g}" for lab, v in zip(labels, values)]), static=True)
+    if whiskers:
+        fig.log("intervals", rr.LineStrips2D([[(i * step, -lo), (i * step, -hi)] for i, (lo, hi) in whiskers],
+                                             colors=[(40, 40, 40)], radii=0.01 * top), static=True)
+    fig.log("axis", rr.LineStrips2D([[(-0.15 * top, 0.0), ((n - 1) * step + 0.15 * top, 0.0)]],
+                                    colors=[(90, 90, 90)], radii=0.004 * top), static=True)
     return fig
 
 
