@@ -268,6 +268,9 @@ def test_several_recordings_play_in_turn_with_one_path_colour_per_source(build_i
     assert page.fps == round(1 / recs[0].control_dt)
     assert list(page.colors.values()) == replay.PATH_COLORS[:3]
     assert not hasattr(replay.replay_html, "last")  # what was drawn is returned, not stored
+    text = page.path.read_text(encoding="utf-8")  # the page says which colour is which path
+    legend = text[text.index('class="fdp-legend"'):]
+    assert all(label in legend for label in paths) and "background:rgb(255,127,12)" in legend  # orange first
     lines = [c for c in decode_commands(page.path.read_text(encoding="utf-8"))
              if c.get("type") == "set_object" and c["path"].startswith("/meshcat/paths/")]
     assert sorted(c["path"] for c in lines) == ["/meshcat/paths/seed_0", "/meshcat/paths/seed_1",

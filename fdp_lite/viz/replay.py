@@ -16,6 +16,7 @@ controls), and overlays end-effector paths as coloured polylines, one colour per
 (fdp_lite.cli).
 """
 import copy
+import html
 import os
 from collections import deque
 from dataclasses import dataclass, field
@@ -211,8 +212,19 @@ def replay_html(recordings, out, paths=None, fps=None, play=True, camera=None, t
 
     position, looks_at = suite(first.suite).camera
     scene3d.set_camera(vis, camera or position, target or looks_at)
-    out.write_text(vis.static_html(), encoding="utf-8")
+    out.write_text(with_legend(vis.static_html(), colors), encoding="utf-8")
     return ReplayPage(path=out, frames=len(frames), paths=list(paths), colors=colors, fps=fps)
+
+
+def with_legend(page, colors):
+    """A meshcat page with a legend in its top-left corner: one line per path label, in its colour
+    (`colors`: label -> rgb in 0..1), so the page says which path is which."""
+    rows = "".join(f'<div><span style="display:inline-block;width:1.6em;height:0.35em;margin-right:0.4em;'
+                   f'vertical-align:middle;background:rgb({int(255 * r)},{int(255 * g)},{int(255 * b)})"></span>'
+                   f'{html.escape(label)}</div>' for label, (r, g, b) in colors.items())
+    legend = (f'<div class="fdp-legend" style="position:fixed;top:8px;left:8px;z-index:10;padding:4px 8px;'
+              f'background:rgba(255,255,255,0.85);font:13px sans-serif;border-radius:4px">{rows}</div>')
+    return page.replace("</body>", legend + "</body>", 1) if "</body>" in page else page + legend
 
 
 # ---------------------------------------------------------------- argument checks
