@@ -150,6 +150,14 @@ def test_an_exported_page_is_self_contained(tmp_path, notebook_runs):
     assert not outside, f"the page loads from the network: {outside[:5]}"
 
 
+def test_every_notebook_ends_with_what_the_learner_can_now_do_and_links_the_cheatsheet():
+    for path in notebooks():
+        cells = nbformat.read(path, as_version=4).cells
+        assert cells[-1].cell_type == "markdown" and cells[-1].source.startswith("## You can now"), path.name
+        assert cells[-1].source.count("\n- ") >= 3, f"{path.name}: fewer than three things the learner can now do"
+    assert "(cheatsheet.md)" in cells[1].source and (path.parent / "cheatsheet.md").exists()
+
+
 def test_every_figure_a_notebook_shows_exists_and_an_exported_page_embeds_it(tmp_path):
     """The markdown's figures (notebooks/figures/*.svg) exist, parse as SVG, and `course`'s HTML export
     puts them in the page (no link to a file beside it)."""
