@@ -8,6 +8,7 @@ run, and the run exits non-zero.
 """
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -186,4 +187,50 @@ def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOO
         if r["error"]:
             print(f"\n{r['notebook']}: {r['error']}")
     (build_dir() / "course_summary.json").write_text(json.dumps({"budget": budget, "notebooks": records}, indent=1))
+    print(f"the course's index page: {write_index(records, budget)}")
     return records
+
+
+def notebook_outline(path):
+    """(title, objectives) of a course notebook: its first heading and its 'Learning objectives' list
+    (each item as one line of text; empty when it has none)."""
+    first = nbformat.read(path, as_version=4).cells[0].source
+    title = next((ln.lstrip("# ").strip() for ln in first.splitlines() if ln.startswith("# ")), Path(path).stem)
+    items, inside = [], False
+    for ln in first.splitlines():
+        item = re.match(r"(\d+)\. (.*)", ln)
+        if "Learning objectives" in ln:
+            inside = True
+        elif inside and item:
+            items.append(item.group(2).strip())
+        elif inside and items and ln.startswith(" ") and ln.strip():
+            items[-1] += " " + ln.strip()
+        elif inside and items and not ln.strip():
+            break
+    return title, items
+
+
+def write_index(records, budget, out_dir=None):
+    """build/html/index.html: the course map, each notebook's title, objectives, this run's time and
+    status, linked to its exported page. Returns its path."""
+    import html as escape
+
+    out = Path(out_dir) if out_dir else build_dir("html")
+    rows = []
+    for r in records:
+        path = NOTEBOOKS / f"{r['notebook']}.ipynb"
+        title, goals = notebook_outline(path) if path.exists() else (r["notebook"], [])
+        page = Path(r.get("html") or "").name
+        link = f'<a href="{escape.escape(page)}">{escape.escape(title)}</a>' if page else escape.escape(title)
+        items = "".join("<li>" + re.sub(r"`([^`]+)`", r"<code>\1</code>", escape.escape(g)) + "</li>" for g in goals)
+        rows.append(f"<tr><td>{link}</td><td><ol>{items}</ol></td><td>{r['seconds'] / 60:.1f} min</td>"
+                    f"<td>{escape.escape(r['status'])}</td></tr>")
+    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>fdp-course</title><style>body{{font:15px "
+            f"sans-serif;margin:2em}}td{{vertical-align:top;padding:4px 10px}}ol{{margin:0}}</style></head><body>"
+            f"<h1>fdp-course: Factorized Diffusion Policy, from first principles</h1><p>Budget "
+            f"<code>{escape.escape(budget)}</code>; times measured by this run of <code>python -m fdp_lite course"
+            f"</code>. Open the notebooks in order.</p><table><tr><th>notebook</th><th>you will</th><th>run time"
+            f"</th><th>status</th></tr>{''.join(rows)}</table></body></html>")
+    path = out / "index.html"
+    path.write_text(page, encoding="utf-8")
+    return path

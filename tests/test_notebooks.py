@@ -179,6 +179,18 @@ def test_every_figure_a_notebook_shows_exists_and_an_exported_page_embeds_it(tmp
     assert f'src="{fig}"' not in text and "data:image/svg+xml" in text
 
 
+def test_the_course_index_lists_every_notebook_with_its_objectives_time_and_page(tmp_path):
+    from fdp_lite.course import notebook_outline, write_index
+
+    records = [{"notebook": p.stem, "seconds": 60.0 * (i + 1), "status": "ok", "html": str(tmp_path / f"{p.stem}.html")}
+               for i, p in enumerate(notebooks())]
+    text = write_index(records, "course", tmp_path).read_text()
+    for r in records:
+        title, goals = notebook_outline(next(p for p in notebooks() if p.stem == r["notebook"]))
+        assert f'<a href="{r["notebook"]}.html">' in text and len(goals) >= 3, r["notebook"]
+    assert "<code>mj_step</code>" in text and f"{len(records):.1f} min" in text and "https://" not in text
+
+
 def test_install_jupyter_settings_turns_off_news_and_update_checks(tmp_path):
     from fdp_lite.course import install_jupyter_settings
 
