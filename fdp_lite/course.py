@@ -191,6 +191,43 @@ def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOO
     return records
 
 
+VIEWER_PAGE = """<!doctype html><html><head><meta charset="utf-8"><title>fdp-course plot</title>
+<link rel="stylesheet" href="widget.css"><style>body{margin:0;font:14px sans-serif}#v{height:96vh}</style></head>
+<body><div id="v"></div><script>/*NO_UPDATE_CHECK*/</script><script type="module">
+// rerun's notebook viewer (copied from the rerun_notebook package), driven without a kernel: it opens ?url=<.rrd>
+import widget from "./widget.js";
+const url = new URLSearchParams(location.search).get("url");
+const state = {_width: "auto", _height: Math.round(window.innerHeight * 0.95),
+               _url: url ? new URL(url, location.href).href : null,
+               _panel_states: null, _fallback_token: null, _theme: null};
+const model = {get: (key) => state[key], set() {}, on() {}, off() {}, send() {}, save_changes() {}};
+document.title = url ? url.split("/").pop() : "no plot given (?url=...)";
+widget.render({model, el: document.getElementById("v")});
+</script></body></html>
+"""
+
+
+def write_viewer(out_dir=None):
+    """One local copy of rerun's web viewer for the course's pages: build/html/viewer/ holds the
+    rerun_notebook package's viewer (JavaScript, wasm, style) and index.html, which shows the .rrd
+    named by its `?url=` (pages served from build/, e.g. `python -m http.server -d build`: a browser
+    loads no wasm from file://). Returns the folder."""
+    import importlib.util
+    import shutil
+
+    static = Path(importlib.util.find_spec("rerun_notebook").origin).parent / "static"
+    out = (Path(out_dir) if out_dir else build_dir("html")) / "viewer"
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("widget.js", "re_viewer_bg.wasm", "widget.css"):
+        if (static / name).exists() and not ((out / name).exists()
+                                             and (out / name).stat().st_size == (static / name).stat().st_size):
+            shutil.copyfile(static / name, out / name)
+    from .viz.plots import NO_UPDATE_CHECK_JS  # the viewer asks GitHub for updates unless told not to
+
+    (out / "index.html").write_text(VIEWER_PAGE.replace("/*NO_UPDATE_CHECK*/", NO_UPDATE_CHECK_JS), encoding="utf-8")
+    return out
+
+
 def notebook_outline(path):
     """(title, objectives) of a course notebook: its first heading and its 'Learning objectives' list
     (each item as one line of text; empty when it has none)."""
@@ -216,6 +253,8 @@ def write_index(records, budget, out_dir=None):
     import html as escape
 
     out = Path(out_dir) if out_dir else build_dir("html")
+    plots_dir = out.parent / "plots"  # the .rrd files a run saved (build/plots beside build/html)
+    write_viewer(out)
     rows = []
     for r in records:
         path = NOTEBOOKS / f"{r['notebook']}.ipynb"
@@ -223,14 +262,20 @@ def write_index(records, budget, out_dir=None):
         page = Path(r.get("html") or "").name
         link = f'<a href="{escape.escape(page)}">{escape.escape(title)}</a>' if page else escape.escape(title)
         items = "".join("<li>" + re.sub(r"`([^`]+)`", r"<code>\1</code>", escape.escape(g)) + "</li>" for g in goals)
+        plots = sorted(plots_dir.glob(f"{r['notebook'][:2]}*.rrd")) if plots_dir.exists() else []
+        plot_links = " ".join(f'<a href="viewer/index.html?url=../../plots/{escape.escape(p.name)}">'
+                              f'{escape.escape(p.stem[3:] or p.stem)}</a>' for p in plots)
         rows.append(f"<tr><td>{link}</td><td><ol>{items}</ol></td><td>{r['seconds'] / 60:.1f} min</td>"
-                    f"<td>{escape.escape(r['status'])}</td></tr>")
+                    f"<td>{escape.escape(r['status'])}</td><td>{plot_links}</td></tr>")
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>fdp-course</title><style>body{{font:15px "
             f"sans-serif;margin:2em}}td{{vertical-align:top;padding:4px 10px}}ol{{margin:0}}</style></head><body>"
             f"<h1>fdp-course: Factorized Diffusion Policy, from first principles</h1><p>Budget "
             f"<code>{escape.escape(budget)}</code>; times measured by this run of <code>python -m fdp_lite course"
-            f"</code>. Open the notebooks in order.</p><table><tr><th>notebook</th><th>you will</th><th>run time"
-            f"</th><th>status</th></tr>{''.join(rows)}</table></body></html>")
+            f"</code>. Open the notebooks in order. The plots open in one local copy of rerun's viewer "
+            f"(<code>viewer/</code>): serve the build folder, <code>python -m http.server -d build</code>, and open "
+            f"<code>http://localhost:8000/html/index.html</code> (a browser loads no wasm from a file).</p><table>"
+            f"<tr><th>notebook</th><th>you will</th><th>run time</th><th>status</th><th>plots</th></tr>"
+            f"{''.join(rows)}</table></body></html>")
     path = out / "index.html"
     path.write_text(page, encoding="utf-8")
     return path

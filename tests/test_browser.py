@@ -564,3 +564,57 @@ def test_an_exported_page_shows_its_meshcat_scene_offline(lab, tmp_path, noteboo
     assert count(img) >= need, f"no red ball in the exported scene ({count(img)} px)"
     outside = [u for u in requests if not u.startswith(("file:", "data:", "blob:", "about:"))]
     assert not outside, f"the exported page asked the network for: {outside[:5]}"
+
+
+@pytest.mark.notebook_run("00_tools_tour")
+def test_the_rendered_course_opens_its_pages_and_plots_offline(lab, tmp_path, notebook_runs):
+    """The rendered course as `python -m fdp_lite course` writes it (build/html/index.html, the
+    exported pages, one local copy of rerun's viewer in build/html/viewer/ and the saved .rrd files in
+    build/plots/), served from the build folder: the index links notebook 00's page, which holds its
+    meshcat scene, and a plot, which the local viewer draws; nothing is asked of the network."""
+    import functools
+    import http.server
+    import threading
+
+    from fdp_lite.course import export_html, write_index
+    from fdp_lite.viz import plots
+
+    run = notebook_runs.get("00_tools_tour").committed
+    assert run.result["status"] == "ok", run.result["error"]
+    html_dir = tmp_path / "html"
+    html_dir.mkdir()
+    page_path = export_html(run.executed, html_dir)
+    plots.scalars("00 course check", {"height (m)": [1.0, 0.8, 0.3, 0.0]}).save(tmp_path / "plots" / "00_check.rrd")
+    index = write_index([{"notebook": "00_tools_tour", "seconds": 30.0, "status": "ok", "html": str(page_path)}],
+                        "course", html_dir)
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
+    handler.log_message = lambda *a: None
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    base = f"http://127.0.0.1:{server.server_address[1]}"
+    context = lab.browser.new_context(viewport=VIEWPORT, device_scale_factor=1)
+    requests = []
+    context.on("request", lambda req: requests.append(req.url))
+    try:
+        page = context.new_page()
+        page.goto(f"{base}/html/{index.name}")
+        page.click(f'a[href="{page_path.name}"]')
+        page.wait_for_load_state()
+        assert page.locator("iframe").count() >= 1, "notebook 00's page holds no meshcat scene"
+        page.go_back()
+        page.click('a[href^="viewer/index.html?url="]')
+        canvas = page.locator("canvas").first
+        canvas.wait_for(timeout=RENDER_TIMEOUT_S * 1000)
+        deadline = time.monotonic() + RENDER_TIMEOUT_S
+        while True:
+            img = decode_png(page.screenshot())
+            if changed_share(img) > MIN_CHANGED["rerun"] or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+        save_png(page.screenshot(), lab.shots / "course_index_plot.png")
+    finally:
+        context.close()
+        server.shutdown()
+    assert changed_share(img) > MIN_CHANGED["rerun"], "the local viewer drew nothing"
+    outside = sorted({u for u in requests if not is_local(u) and not u.startswith(("data:", "blob:"))})
+    assert not outside, f"the rendered course asked the network for: {outside[:5]}"

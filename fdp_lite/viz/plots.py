@@ -168,7 +168,7 @@ class Figure:
 
 # rerun's web viewer asks api.github.com for its latest release when it starts, unless its stored
 # app options (the page's localStorage, key "app") say not to: set them before the first viewer
-_NO_UPDATE_CHECK_JS = """try { const k = 'app', v = localStorage.getItem(k);
+NO_UPDATE_CHECK_JS = """try { const k = 'app', v = localStorage.getItem(k);
   if (v === null) localStorage.setItem(k, '(app_options:(check_for_updates_on_startup:false))');
   else if (v.includes('check_for_updates_on_startup:true'))
     localStorage.setItem(k, v.split('check_for_updates_on_startup:true').join('check_for_updates_on_startup:false'));
@@ -185,7 +185,7 @@ def _no_update_check_once():
         return
     from IPython.display import Javascript, display  # lazy: only inside a notebook
 
-    display(Javascript(_NO_UPDATE_CHECK_JS))
+    display(Javascript(NO_UPDATE_CHECK_JS))
     _UPDATE_CHECK_OFF = True
 
 
@@ -363,11 +363,14 @@ def bars(name, values, labels=None, intervals=None):
     fig = _scatter_figure(name)
     centres = [(i * step, -v / 2) for i, v in enumerate(values)]  # y up: the 2D view's y axis points down
     fig.log("bars", rr.Boxes2D(centers=centres, half_sizes=[(0.1 * top, abs(v) / 2) for v in values],
-                               colors=[PALETTE[i % len(PALETTE)] for i in range(n)],
-                               labels=[f"{lab}: {v:.3g}" for lab, v in zip(labels, values)]), static=True)
+                               colors=[PALETTE[i % len(PALETTE)] for i in range(n)]), static=True)
+    # each bar's name and value, written just above it
+    fig.log("names", rr.Points2D([(i * step, -max(v, 0.0) - 0.04 * top) for i, v in enumerate(values)],
+                                 radii=0.001 * top, colors=[(60, 60, 60)],
+                                 labels=[f"{lab}: {v:.3g}" for lab, v in zip(labels, values)]), static=True)
     if whiskers:
         fig.log("intervals", rr.LineStrips2D([[(i * step, -lo), (i * step, -hi)] for i, (lo, hi) in whiskers],
-                                             colors=[(40, 40, 40)], radii=0.01 * top), static=True)
+                                             colors=[(40, 40, 40)], radii=0.004 * top), static=True)
     fig.log("axis", rr.LineStrips2D([[(-0.15 * top, 0.0), ((n - 1) * step + 0.15 * top, 0.0)]],
                                     colors=[(90, 90, 90)], radii=0.004 * top), static=True)
     return fig
