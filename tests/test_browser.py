@@ -605,16 +605,18 @@ def test_the_rendered_course_opens_its_pages_and_plots_offline(lab, tmp_path, no
         page.click('a[href^="viewer/index.html?url="]')
         canvas = page.locator("canvas").first
         canvas.wait_for(timeout=RENDER_TIMEOUT_S * 1000)
+        series = np.array(plots.PALETTE[0])  # the plotted line's colour, and its legend's dot
         deadline = time.monotonic() + RENDER_TIMEOUT_S
         while True:
-            img = decode_png(page.screenshot())
-            if changed_share(img) > MIN_CHANGED["rerun"] or time.monotonic() > deadline:
+            png = page.screenshot()
+            drawn = int(np.all(np.abs(decode_png(png).astype(int) - series) < 40, axis=-1).sum())
+            if drawn >= 300 or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
-        save_png(page.screenshot(), lab.shots / "course_index_plot.png")
+        save_png(png, lab.shots / "course_index_plot.png")
     finally:
         context.close()
         server.shutdown()
-    assert changed_share(img) > MIN_CHANGED["rerun"], "the local viewer drew nothing"
+    assert drawn >= 300, f"the local viewer drew no line of the plot's colour ({drawn} px)"
     outside = sorted({u for u in requests if not is_local(u) and not u.startswith(("data:", "blob:"))})
     assert not outside, f"the rendered course asked the network for: {outside[:5]}"
