@@ -107,6 +107,9 @@ def test_adaptation_statistics_are_across_runs_and_paired_by_run():
     d = data["paired"]["fdp/new_module_anchored - fdp/new_module (10 demos)"]
     assert d["old"]["mean"] == pytest.approx(np.mean([0.6, 0.4, 0.6])) and d["old"]["runs"] == 3
     assert d["new"]["mean"] == pytest.approx(np.mean([0.1, 0.1, 0.1])) and d["new"]["high"] == pytest.approx(0.1)
+    back = adaptation.paired_rows(data, "fdp/new_module", "fdp/new_module_anchored", 10)  # any pair, either way
+    assert back["old"]["mean"] == pytest.approx(-d["old"]["mean"]) and back["new"]["runs"] == 3
+    assert adaptation.paired_rows(data, "fdp/new_module", "dp/full", 10) is None  # a row the table lacks
     # what the notebooks show: one point per row (and the pretrained policy at (0, 1)), one table row each
     for r in data["rows"].values():
         r.update(demos=10, trainable_params=1000, new_tasks={"t0": {}, "t1": {}})
