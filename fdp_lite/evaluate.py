@@ -230,15 +230,24 @@ def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_
 
 
 _POOL = {}
+# environments a process keeps built at once, over every task: a MetaWorld environment holds ~20 MB, so
+# 6 tasks x 100 episodes kept at once took 12 GB per job (two jobs ran out of the 24 GB); beyond the
+# limit, the pools of the other tasks are dropped before this task's are built
+POOL_LIMIT = 240
 
 
 def env_pool(task, n, action_space=None, suite=None, progress=False):
     """n environments of `task` (`suite.make_env`; None: the task's suite) reading actions in
     `action_space`, built once per process and reused (every episode starts with reset(seed), which
-    sets the whole state; building one takes ~60 ms). `progress`: a bar while more than 20 are built."""
+    sets the whole state; building one takes ~60 ms); at most POOL_LIMIT kept over all tasks (the
+    other tasks' pools are dropped first). `progress`: a bar while more than 20 are built."""
     suite = suite_of_task(task, suite)
     action_space = suite.check_action_space(action_space)
-    pool = _POOL.setdefault((suite.check_task(task), action_space), [])
+    key = (suite.check_task(task), action_space)
+    if sum(len(v) for k, v in _POOL.items() if k != key) + max(n, len(_POOL.get(key, []))) > POOL_LIMIT:
+        for other in [k for k in _POOL if k != key]:
+            del _POOL[other]
+    pool = _POOL.setdefault(key, [])
     for _ in tqdm(range(n - len(pool)), desc=f"build {task} environments", mininterval=1.0,
                   disable=not progress or n - len(pool) <= 20):
         pool.append(suite.make_env(task, action_space=action_space))

@@ -209,6 +209,17 @@ def test_building_many_environments_shows_a_bar(monkeypatch, capsys):
     assert len(ev.env_pool("reach", 21, progress=True)) == 21 and not capsys.readouterr().err  # built once
 
 
+def test_the_pool_drops_other_tasks_environments_beyond_its_limit(monkeypatch):
+    monkeypatch.setattr(ev, "_POOL", {})
+    monkeypatch.setattr(ev, "POOL_LIMIT", 5)
+    reach = ev.env_pool("reach", 3)
+    assert ev.env_pool("reach", 3) == reach and len(ev._POOL) == 1  # reused
+    ev.env_pool("stack", 2)  # 3 + 2 <= 5: both kept
+    assert {k[0] for k in ev._POOL} == {"reach", "stack"}
+    ev.env_pool("cube-red", 3)  # 5 + 3 > 5: the others are dropped first
+    assert {k[0] for k in ev._POOL} == {"cube-red"} and ev.env_pool("reach", 1)[0] is not reach[0]
+
+
 def test_a_noisy_agent_sees_noisy_observations_and_no_noise_changes_nothing():
     """NoisyAgent: what the policy sees is perturbed by the given σ, the environment is not; σ = 0
     gives the plain agent's episodes exactly."""
