@@ -230,10 +230,11 @@ def evaluate_sequential(agent, task, episodes, seed=1000, video_dir=None, video_
 
 
 _POOL = {}
-# environments a process keeps built at once, over every task: a MetaWorld environment holds ~20 MB, so
-# 6 tasks x 100 episodes kept at once took 12 GB per job (two jobs ran out of the 24 GB); beyond the
-# limit, the pools of the other tasks are dropped before this task's are built
-POOL_LIMIT = 240
+# environments a process keeps built at once, over every task: MetaWorld's hold 20-40 MB each (a job
+# with 240 of them: 9.3 GB resident; 6 tasks x 100 episodes kept at once: killed out of memory beside a
+# second job on 24 GB); beyond the limit, the pools of the other tasks are dropped before this task's
+# are built (building one takes ~60 ms)
+POOL_LIMIT = 120
 
 
 def env_pool(task, n, action_space=None, suite=None, progress=False):
