@@ -76,6 +76,9 @@ def build_parser():
     p.add_argument("--dir", default=None, help="folder of notebooks (default: the course's notebooks/)")
     p.add_argument("--inline-plots", action="store_true",
                    help="embed rerun viewers in the executed notebooks (~23 MB each); default: .rrd files only")
+    p.add_argument("--record-times", action="store_true",
+                   help="for the course's authors: write data/course_times.json (each notebook's run time, as its "
+                        "first cell states it) from this run; the whole course at the course budget only")
     p = sub.add_parser("grade", help="execute a learner's notebook and grade its exercises (exit 0: all passed)")
     p.add_argument("notebook", nargs="?", help="the notebook, e.g. notebooks/01_ddpm_from_scratch_2d.ipynb")
     p.add_argument("--budget", choices=BUDGETS, default="fast",
@@ -207,7 +210,7 @@ def main(argv=None):
 def course_command(args):
     from .course import NOTEBOOKS, run_course  # nbclient, nbformat: only for this command
 
-    records = run_course(args.budget, args.only, args.inline_plots, args.dir or NOTEBOOKS)
+    records = run_course(args.budget, args.only, args.inline_plots, args.dir or NOTEBOOKS, args.record_times)
     return 0 if all(r["status"] == "ok" for r in records) else 1
 
 

@@ -24,6 +24,9 @@ from .report import table
 
 NOTEBOOKS = REPO / "notebooks"
 CELL_TIMEOUT = {"fast": 300, "course": 3600, "full": None}
+# each notebook's run time at the course budget, as its first cell states it: written only by this command
+TIMES = REPO / "data" / "course_times.json"
+TIMES_COMMAND = "python -m fdp_lite course --record-times"
 
 
 def notebooks(only=None, directory=NOTEBOOKS):
@@ -162,9 +165,42 @@ def _describe_failure(nb, exc):
     return f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
 
 
-def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOOKS):
-    """Execute the notebooks in order; print and save the summary table; return the records."""
+def run_time_text(seconds):
+    """A run time as a notebook's first cell states it: 'under 1 min' or 'about N min'."""
+    minutes = int(seconds / 60 + 0.5)
+    return "under 1 min" if minutes < 1 else f"about {minutes} min"
+
+
+def stated_run_time(path):
+    """The run time a notebook's first cell states ('**Run time:** about 3 min ...'), or None."""
+    first = nbformat.read(path, as_version=4).cells[0].source
+    found = re.search(r"\*\*Run time:\*\* (under 1 min|about \d+ min)", first)
+    return found.group(1) if found else None
+
+
+def record_times(records, path=TIMES):
+    """Write `path` (data/course_times.json) from a whole course run at the course budget: the command,
+    the machine, each notebook's seconds and the text its first cell should state. Returns the path."""
+    from .studies.table import machine_info
+
+    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                if ln.startswith("model name")), "") if Path("/proc/cpuinfo").exists() else ""
+    return write_json_atomic(path, {
+        "command": TIMES_COMMAND, "budget": "course", "machine": {**machine_info(), "cpu": cpu},
+        "date": time.strftime("%Y-%m-%d"), "total_seconds": round(sum(r["seconds"] for r in records), 1),
+        "notebooks": {r["notebook"]: {"seconds": r["seconds"], "stated": run_time_text(r["seconds"])}
+                      for r in records}})
+
+
+def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOOKS, record=False):
+    """Execute the notebooks in order; print and save the summary table; return the records.
+
+    `record`: write data/course_times.json from this run (the whole course at the course budget,
+    every notebook ok); a ValueError up front for any other run."""
     check(budget)
+    if record and (budget != "course" or only or Path(directory).resolve() != NOTEBOOKS.resolve()):
+        raise ValueError(f"--record-times: got budget {budget!r}, only {only!r}, dir {str(directory)!r}; expected the "
+                         "whole course at the course budget (no --only, no --dir)")
     paths = notebooks(only, directory)
     for path in install_jupyter_settings():
         print(f"Jupyter setting for offline use: {path}")
@@ -188,6 +224,16 @@ def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOO
             print(f"\n{r['notebook']}: {r['error']}")
     (build_dir() / "course_summary.json").write_text(json.dumps({"budget": budget, "notebooks": records}, indent=1))
     print(f"the course's index page: {write_index(records, budget)}")
+    if budget == "course":  # this run's times against the ones the notebooks state
+        for r in records:
+            stated = stated_run_time(Path(directory) / f"{r['notebook']}.ipynb")
+            if r["status"] == "ok" and stated and stated != run_time_text(r["seconds"]):
+                print(f"{r['notebook']}: states {stated!r}, took {r['seconds']:.0f} s this run")
+    if record:
+        if all(r["status"] == "ok" for r in records):
+            print(f"run times recorded: {record_times(records)}")
+        else:
+            print(f"run times not recorded ({TIMES} kept): a notebook failed")
     return records
 
 

@@ -55,8 +55,8 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "notebook_run(stem): the test reads that notebook's graded runs "
                                        "(the notebook_runs fixture)")
     config.addinivalue_line("markers", "last: runs after every other test")
-    config.addinivalue_line("markers", "background: a long test run in a pytest of its own beside the session "
-                                       "(in_background)")
+    config.addinivalue_line("markers", "background(group=0): a long test run in a pytest of its own (one per "
+                                       "group) beside the session (in_background)")
 
 
 def pytest_collection_modifyitems(items):
@@ -91,7 +91,10 @@ def notebook_runs(request, tmp_path_factory):
 
     stems = list(dict.fromkeys(m.args[0] for item in request.session.items
                                for m in item.iter_markers("notebook_run")))
-    background = [item.nodeid for item in request.session.items if in_background(item)]
+    background = {}
+    for item in request.session.items:
+        if in_background(item):
+            background.setdefault(item.get_closest_marker("background").kwargs.get("group", 0), []).append(item.nodeid)
     runs = NotebookRuns(stems, tmp_path_factory.mktemp("notebooks"), background)
     request.config.stash[RUNS] = runs
     yield runs
@@ -105,7 +108,7 @@ def pytest_terminal_summary(terminalreporter, config):
     """The background runs' timeline, to see which of them set the session's length."""
     runs = config.stash.get(RUNS, None)
     if runs is not None and runs.timeline():
-        terminalreporter.write_sep("-", "background runs: the notebooks (two workers), then the background tests")
+        terminalreporter.write_sep("-", "background runs: the notebooks, then the background tests' groups")
         for line in runs.timeline():
             terminalreporter.write_line(line)
 

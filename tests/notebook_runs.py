@@ -19,10 +19,11 @@ in conftest), two at a time while a test waits for one. Notebook 03's committed 
 viewers inline, at the viewer asset JupyterLab gets by default (serve-local): the saved-notebook size
 test reads that run.
 
-After the notebooks, the same scheduler starts one more run (even beside the browser tests): the long
-tests marked `background`, in a `pytest` of their own (FDP_IN_BACKGROUND=1; tests/conftest.py), on
-the core the notebooks leave free while the session's other tests go on; each such test in the
-session waits for and reports its outcome there. The session ends with a timeline of these runs.
+After the notebooks, the same scheduler starts the long tests marked `background` (even beside the
+browser tests), in a `pytest` of their own per group (`background(group=N)`; FDP_IN_BACKGROUND=1;
+tests/conftest.py): one group on the core the notebooks leave free while the session's other tests go
+on, both once the session waits for them; each such test in the session waits for and reports its
+outcome there. The session ends with a timeline of these runs.
 """
 import contextlib
 import io
@@ -41,7 +42,7 @@ from pathlib import Path
 import nbformat
 
 ANSWERED = ("00_tools_tour",)  # the notebooks also run with the reference answers pasted in
-BACKGROUND = ("background", "tests")  # the key of the background tests' one run (after the notebooks)
+BACKGROUND = "background"  # the first part of the key of each group of background tests' run (after the notebooks)
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -78,10 +79,12 @@ class NotebookRuns:
     """The notebooks' graded runs, made in the background from the start (see the module docstring), in
     two worker processes (spawned: each imports the course's modules once, for all its runs)."""
 
-    def __init__(self, stems, root, background=()):
+    def __init__(self, stems, root, background=None):
         self.root, self.order = Path(root), [(s, v) for s in stems for v in variants(s)]
-        self.background, self.proc = list(background), None  # node ids run by one pytest of their own
-        self.order += [BACKGROUND] if self.background else []
+        # node ids by group, each group run by one pytest of its own: key (BACKGROUND, "tests N")
+        self.background = {(BACKGROUND, f"tests {g}"): ids for g, ids in sorted((background or {}).items())}
+        self.procs = []
+        self.order += list(self.background)
         self.done, self.started = {}, set()
         self.t0, self.times = time.perf_counter(), {}  # key: (started, finished), seconds from t0
         self.running = self.waiting = self.paused = 0
@@ -109,15 +112,16 @@ class NotebookRuns:
 
     def background_result(self, nodeid):
         """The background pytest's outcome of test `nodeid`: {"outcome", "longrepr"}; waits for that run."""
+        key = next(k for k, ids in self.background.items() if nodeid in ids)
         with self.cond:
-            if BACKGROUND not in self.started:
-                self.order.sort(key=lambda k: k != BACKGROUND)
+            if key not in self.started:
+                self.order.sort(key=lambda k: k != key)
             self.waiting += 1
             self.cond.notify_all()
-            while BACKGROUND not in self.done:
+            while key not in self.done:
                 self.cond.wait()
             self.waiting -= 1
-        done = self.done[BACKGROUND]
+        done = self.done[key]
         if isinstance(done, Exception):
             raise done
         return done.get(nodeid) or {"outcome": "failed", "longrepr": "no report of this test from the background "
@@ -146,8 +150,9 @@ class NotebookRuns:
         with self.cond:
             self.closed, self.order = True, []
             self.cond.notify_all()
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.kill()
         self.pool.shutdown(wait=True, cancel_futures=True)
 
     def _schedule(self):
@@ -158,8 +163,8 @@ class NotebookRuns:
                     self.started.add(key)
                     self.times[key] = (time.perf_counter() - self.t0, None)
                     self.running += 1
-                    if key == BACKGROUND:  # a subprocess, watched by a thread (close() can kill it)
-                        threading.Thread(target=self._background_tests, daemon=True).start()
+                    if key[0] == BACKGROUND:  # a subprocess, watched by a thread (close() can kill it)
+                        threading.Thread(target=self._background_tests, args=(key,), daemon=True).start()
                     else:
                         self.pool.submit(_graded, *key, self.root).add_done_callback(partial(self._finished, key))
                 else:
@@ -167,27 +172,30 @@ class NotebookRuns:
 
     def _may_start(self, key):
         """Two runs while a test waits for one; else one; none while a module that uses both cores runs
-        (paused), but for the background tests alone: once the notebooks are done the session waits for
-        them, and the browser tests' time limits allow a run beside them (they pass beside two training
-        jobs)."""
+        (paused), but for one group of background tests alone: once the notebooks are done the session
+        waits for them, and the browser tests' time limits allow a run beside them (they pass beside two
+        training jobs)."""
         if self.waiting:
             return self.running < 2
         if self.paused:
-            return key == BACKGROUND and self.running == 0
+            return key[0] == BACKGROUND and self.running == 0
         return self.running < 1
 
-    def _background_tests(self):
-        """`pytest NODEIDS` with FDP_IN_BACKGROUND=1 (tests/conftest.py runs them there as usual and writes
-        each phase's report to FDP_BACKGROUND_REPORT): {nodeid: {"outcome", "longrepr"}, "output": its tail}."""
-        report, log = self.root / "background.jsonl", self.root / "background.log"
+    def _background_tests(self, key):
+        """`pytest NODEIDS` of group `key` with FDP_IN_BACKGROUND=1 (tests/conftest.py runs them there as
+        usual and writes each phase's report to FDP_BACKGROUND_REPORT): {nodeid: {"outcome", "longrepr"},
+        "output": its tail}."""
+        name = key[1].replace(" ", "_")
+        report, log = self.root / f"background_{name}.jsonl", self.root / f"background_{name}.log"
         env = {**os.environ, "FDP_IN_BACKGROUND": "1", "FDP_BACKGROUND_REPORT": str(report)}
         result = {}
         try:
             with open(log, "w") as out:
-                self.proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q",
-                                              *self.background], cwd=REPO, env=env, stdout=out,
-                                             stderr=subprocess.STDOUT)
-                self.proc.wait()
+                proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q", *self.background[key]], cwd=REPO,
+                                        env=env, stdout=out, stderr=subprocess.STDOUT)
+                with self.cond:
+                    self.procs.append(proc)
+                proc.wait()
             for line in report.read_text().splitlines() if report.exists() else []:
                 r = json.loads(line)
                 now = result.setdefault(r["nodeid"], {"outcome": "passed", "longrepr": ""})
@@ -198,7 +206,7 @@ class NotebookRuns:
             result = e
         future = Future()
         future.set_result(result)
-        self._finished(BACKGROUND, future)
+        self._finished(key, future)
 
     def _finished(self, key, future):
         try:

@@ -200,3 +200,17 @@ def test_install_jupyter_settings_turns_off_news_and_update_checks(tmp_path):
     assert len(written) == 2 and server["LabApp"]["news_url"] is None
     assert server["LabApp"]["check_for_updates_class"].endswith("NeverCheckForUpdate")
     assert lab["@jupyterlab/apputils-extension:notification"] == {"fetchNews": "false", "checkForUpdates": False}
+
+
+def test_run_times_are_stated_in_minutes_and_recorded_only_from_a_whole_course_run(tmp_path):
+    from fdp_lite.course import record_times, run_course, run_time_text
+
+    assert [run_time_text(s) for s in (0, 29.9, 30, 89.9, 90, 600)] == [
+        "under 1 min", "under 1 min", "about 1 min", "about 1 min", "about 2 min", "about 10 min"]
+    records = [{"notebook": "00_a", "seconds": 40.0}, {"notebook": "01_b", "seconds": 150.0}]
+    written = json.loads(open(record_times(records, tmp_path / "times.json")).read())
+    assert written["total_seconds"] == 190.0 and written["notebooks"]["01_b"] == {"seconds": 150.0,
+                                                                                  "stated": "about 3 min"}
+    for kwargs in ({"budget": "fast"}, {"only": "00"}, {"directory": tmp_path}):
+        with pytest.raises(ValueError, match="--record-times"):
+            run_course(**{"budget": "course", **kwargs}, record=True)

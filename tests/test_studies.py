@@ -250,7 +250,7 @@ def test_arm_components_rows_and_components_alone(tmp_path, monkeypatch):
                                           for t in table["tasks"])
 
 
-@pytest.mark.background  # long: run beside the session (tests/conftest.py)
+@pytest.mark.background(group=1)  # long (about as long as the other background tests together): its own pytest
 def test_the_ray_executor_gives_the_local_results(tmp_path, monkeypatch):
     """The same fast study here and on a local Ray instance (its job in a Ray worker process): the
     same table, but for timings and checkpoint paths."""
