@@ -296,7 +296,7 @@ def notebook_outline(path):
 def write_index(records, budget, out_dir=None):
     """build/html/index.html: the course map, each notebook's title, objectives, this run's time and
     status, linked to its exported page. Returns its path."""
-    import html as escape
+    import html
 
     out = Path(out_dir) if out_dir else build_dir("html")
     plots_dir = out.parent / "plots"  # the .rrd files a run saved (build/plots beside build/html)
@@ -306,17 +306,17 @@ def write_index(records, budget, out_dir=None):
         path = NOTEBOOKS / f"{r['notebook']}.ipynb"
         title, goals = notebook_outline(path) if path.exists() else (r["notebook"], [])
         page = Path(r.get("html") or "").name
-        link = f'<a href="{escape.escape(page)}">{escape.escape(title)}</a>' if page else escape.escape(title)
-        items = "".join("<li>" + re.sub(r"`([^`]+)`", r"<code>\1</code>", escape.escape(g)) + "</li>" for g in goals)
+        link = f'<a href="{html.escape(page)}">{html.escape(title)}</a>' if page else html.escape(title)
+        items = "".join("<li>" + re.sub(r"`([^`]+)`", r"<code>\1</code>", html.escape(g)) + "</li>" for g in goals)
         plots = sorted(plots_dir.glob(f"{r['notebook'][:2]}*.rrd")) if plots_dir.exists() else []
-        plot_links = " ".join(f'<a href="viewer/index.html?url=../../plots/{escape.escape(p.name)}">'
-                              f'{escape.escape(p.stem[3:] or p.stem)}</a>' for p in plots)
+        plot_links = " ".join(f'<a href="viewer/index.html?url=../../plots/{html.escape(p.name)}">'
+                              f'{html.escape(p.stem[3:] or p.stem)}</a>' for p in plots)
         rows.append(f"<tr><td>{link}</td><td><ol>{items}</ol></td><td>{r['seconds'] / 60:.1f} min</td>"
-                    f"<td>{escape.escape(r['status'])}</td><td>{plot_links}</td></tr>")
+                    f"<td>{html.escape(r['status'])}</td><td>{plot_links}</td></tr>")
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>fdp-course</title><style>body{{font:15px "
             f"sans-serif;margin:2em}}td{{vertical-align:top;padding:4px 10px}}ol{{margin:0}}</style></head><body>"
             f"<h1>fdp-course: Factorized Diffusion Policy, from first principles</h1><p>Budget "
-            f"<code>{escape.escape(budget)}</code>; times measured by this run of <code>python -m fdp_lite course"
+            f"<code>{html.escape(budget)}</code>; times measured by this run of <code>python -m fdp_lite course"
             f"</code>. Open the notebooks in order. The plots open in one local copy of rerun's viewer "
             f"(<code>viewer/</code>): serve the build folder, <code>python -m http.server -d build</code>, and open "
             f"<code>http://localhost:8000/html/index.html</code> (a browser loads no wasm from a file).</p><table>"

@@ -239,6 +239,15 @@ def points2d(name, clouds, radii=None):
     return fig
 
 
+def _whisker(x, interval):
+    """The vertical line strip of `interval` (low, high) at x (the 2D view's y points down), or None
+    when the interval is missing or open (a None end)."""
+    if interval is None or None in interval:
+        return None
+    low, high = map(float, interval)
+    return [(x, -low), (x, -high)]
+
+
 def errorbars(name, points):
     """Scatter plot with interval bars: `points` maps label -> {"x", "y", optional "x_interval" and
     "y_interval" (low, high) or None, optional "radius"}; each point gets its own colour and shows its
@@ -254,8 +263,8 @@ def errorbars(name, points):
         strips = []
         if p.get("x_interval") and None not in p["x_interval"]:
             strips.append([(p["x_interval"][0], -p["y"]), (p["x_interval"][1], -p["y"])])
-        if p.get("y_interval") and None not in p["y_interval"]:
-            strips.append([(p["x"], -p["y_interval"][0]), (p["x"], -p["y_interval"][1])])
+        if _whisker(p["x"], p.get("y_interval")):
+            strips.append(_whisker(p["x"], p["y_interval"]))
         path = _slug(label)
         fig.log(path, rr.Points2D([(p["x"], -p["y"])], radii=p.get("radius", 0.01 * span), colors=[colour],
                                   labels=[str(label)]), static=True)
@@ -279,8 +288,7 @@ def curves(name, lines, log_x=False, x_name="x"):
                                   labels=[f"{label} {p['x']:g}: {p['y']:.2f}" for p in points]), static=True)
         if len(xy) > 1:
             fig.log(f"{path}/line", rr.LineStrips2D([xy], colors=[colour], radii=0.003), static=True)
-        bars = [[(p["px"], -p["y_interval"][0]), (p["px"], -p["y_interval"][1])] for p in points
-                if p.get("y_interval") and None not in p["y_interval"]]
+        bars = [w for w in (_whisker(p["px"], p.get("y_interval")) for p in points) if w]
         if bars:
             fig.log(f"{path}/interval", rr.LineStrips2D(bars, colors=[colour], radii=0.002), static=True)
     ticks = sorted({(p["px"], p["x"]) for points in placed.values() for p in points})
@@ -357,8 +365,8 @@ def bars(name, values, labels=None, intervals=None):
     if intervals is not None and len(intervals) != n:
         raise ValueError(f"intervals: got {len(intervals)} intervals, expected one (low, high) or None per value ({n})")
     labels = [str(i) for i in range(n)] if labels is None else [str(x) for x in labels]
-    whiskers = [(i, tuple(map(float, iv))) for i, iv in enumerate(intervals or []) if iv is not None and None not in iv]
-    top = max([abs(float(v)) for v in values] + [abs(x) for _, iv in whiskers for x in iv] + [1e-12])
+    whiskers = [(i, iv) for i, iv in enumerate(intervals or []) if _whisker(0, iv)]
+    top = max([abs(float(v)) for v in values] + [abs(float(x)) for _, iv in whiskers for x in iv] + [1e-12])
     step = 0.3 * top  # bars 0.2 * top wide, so that the chart is about as tall as three bars are wide
     fig = _scatter_figure(name)
     centres = [(i * step, -v / 2) for i, v in enumerate(values)]  # y up: the 2D view's y axis points down
@@ -369,7 +377,7 @@ def bars(name, values, labels=None, intervals=None):
                                  radii=0.001 * top, colors=[(60, 60, 60)],
                                  labels=[f"{lab}: {v:.3g}" for lab, v in zip(labels, values)]), static=True)
     if whiskers:
-        fig.log("intervals", rr.LineStrips2D([[(i * step, -lo), (i * step, -hi)] for i, (lo, hi) in whiskers],
+        fig.log("intervals", rr.LineStrips2D([_whisker(i * step, iv) for i, iv in whiskers],
                                              colors=[(40, 40, 40)], radii=0.004 * top), static=True)
     fig.log("axis", rr.LineStrips2D([[(-0.15 * top, 0.0), ((n - 1) * step + 0.15 * top, 0.0)]],
                                     colors=[(90, 90, 90)], radii=0.004 * top), static=True)
