@@ -178,6 +178,18 @@ def stated_run_time(path):
     return found.group(1) if found else None
 
 
+def stale_run_times(records, directory=NOTEBOOKS):
+    """One line per notebook that ran ok in `records` (a run at the course budget) and whose first cell
+    states another run time than this run's."""
+    lines = []
+    for r in records:
+        stated = stated_run_time(Path(directory) / f"{r['notebook']}.ipynb")
+        if r["status"] == "ok" and stated and stated != run_time_text(r["seconds"]):
+            lines.append(f"{r['notebook']}: states {stated!r}, took {r['seconds']:.0f} s this run "
+                         f"({run_time_text(r['seconds'])}; `{TIMES_COMMAND}` records it)")
+    return lines
+
+
 def record_times(records, path=TIMES):
     """Write `path` (data/course_times.json) from a whole course run at the course budget: the command,
     the machine, each notebook's seconds and the text its first cell should state. Returns the path."""
@@ -225,10 +237,8 @@ def run_course(budget="course", only=None, inline_plots=False, directory=NOTEBOO
     (build_dir() / "course_summary.json").write_text(json.dumps({"budget": budget, "notebooks": records}, indent=1))
     print(f"the course's index page: {write_index(records, budget)}")
     if budget == "course":  # this run's times against the ones the notebooks state
-        for r in records:
-            stated = stated_run_time(Path(directory) / f"{r['notebook']}.ipynb")
-            if r["status"] == "ok" and stated and stated != run_time_text(r["seconds"]):
-                print(f"{r['notebook']}: states {stated!r}, took {r['seconds']:.0f} s this run")
+        for line in stale_run_times(records, directory):
+            print(line)
     if record:
         if all(r["status"] == "ok" for r in records):
             print(f"run times recorded: {record_times(records)}")

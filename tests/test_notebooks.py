@@ -203,7 +203,7 @@ def test_install_jupyter_settings_turns_off_news_and_update_checks(tmp_path):
 
 
 def test_run_times_are_stated_in_minutes_and_recorded_only_from_a_whole_course_run(tmp_path):
-    from fdp_lite.course import record_times, run_course, run_time_text
+    from fdp_lite.course import record_times, run_course, run_time_text, stale_run_times
 
     assert [run_time_text(s) for s in (0, 29.9, 30, 89.9, 90, 600)] == [
         "under 1 min", "under 1 min", "about 1 min", "about 1 min", "about 2 min", "about 10 min"]
@@ -211,6 +211,12 @@ def test_run_times_are_stated_in_minutes_and_recorded_only_from_a_whole_course_r
     written = json.loads(open(record_times(records, tmp_path / "times.json")).read())
     assert written["total_seconds"] == 190.0 and written["notebooks"]["01_b"] == {"seconds": 150.0,
                                                                                   "stated": "about 3 min"}
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell("# 00 · A\n\n**Run time:** about 2 min at ...")])
+    nbformat.write(nb, tmp_path / "00_a.ipynb")
+    assert stale_run_times([{"notebook": "00_a", "seconds": 100.0, "status": "ok"}], tmp_path) == []
+    assert stale_run_times([{"notebook": "00_a", "seconds": 100.0, "status": "FAILED"}], tmp_path) == []
+    (line,) = stale_run_times([{"notebook": "00_a", "seconds": 40.0, "status": "ok"}], tmp_path)
+    assert line.startswith("00_a: states 'about 2 min', took 40 s this run (about 1 min;")
     for kwargs in ({"budget": "fast"}, {"only": "00"}, {"directory": tmp_path}):
         with pytest.raises(ValueError, match="--record-times"):
             run_course(**{"budget": "course", **kwargs}, record=True)
