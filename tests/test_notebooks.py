@@ -202,6 +202,21 @@ def test_install_jupyter_settings_turns_off_news_and_update_checks(tmp_path):
     assert lab["@jupyterlab/apputils-extension:notification"] == {"fetchNews": "false", "checkForUpdates": False}
 
 
+def test_every_notebook_states_the_run_time_the_course_runner_measured():
+    """Each notebook's first cell states its run time at the course budget, as the last whole-course run
+    of `python -m fdp_lite course --record-times` measured it (data/course_times.json)."""
+    from fdp_lite.course import TIMES, TIMES_COMMAND, run_time_text, stated_run_time
+
+    times = json.loads(TIMES.read_text())
+    assert times["command"] == TIMES_COMMAND and times["budget"] == "course"
+    assert sorted(times["notebooks"]) == [p.stem for p in notebooks()]
+    for path in notebooks():
+        measured = times["notebooks"][path.stem]
+        assert measured["stated"] == run_time_text(measured["seconds"])
+        assert stated_run_time(path) == measured["stated"], (
+            f"{path.name} states {stated_run_time(path)!r}; the course ran it in {measured['seconds']} s")
+
+
 def test_run_times_are_stated_in_minutes_and_recorded_only_from_a_whole_course_run(tmp_path):
     from fdp_lite.course import record_times, run_course, run_time_text, stale_run_times
 
