@@ -263,8 +263,7 @@ def errorbars(name, points):
         strips = []
         if p.get("x_interval") and None not in p["x_interval"]:
             strips.append([(p["x_interval"][0], -p["y"]), (p["x_interval"][1], -p["y"])])
-        if _whisker(p["x"], p.get("y_interval")):
-            strips.append(_whisker(p["x"], p["y_interval"]))
+        strips += [w for w in [_whisker(p["x"], p.get("y_interval"))] if w]
         path = _slug(label)
         fig.log(path, rr.Points2D([(p["x"], -p["y"])], radii=p.get("radius", 0.01 * span), colors=[colour],
                                   labels=[str(label)]), static=True)
