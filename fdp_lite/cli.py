@@ -445,7 +445,9 @@ def reproduce_command(args):
     out = args.out or (RESULTS[args.experiment] if args.budget == "course" else None)  # None: build/results/
     options = {"seeds": args.seeds} if args.seeds is not None else {}
     if args.regimes is not None:
-        options["regimes"] = [r.strip() for r in args.regimes.split(",")]
+        from .studies.regimes import REGIMES, split_regimes
+
+        options["regimes"] = split_regimes(args.regimes, REGIMES[EXPERIMENTS[args.experiment][1] or "arm"])
     result = studies.reproduce(args.experiment, budget=args.budget, out=out, pretrained=args.pretrained,
                                jobs_at_once=args.jobs, command=command, executor=args.executor,
                                address=args.address, overwrite=args.overwrite, **options)

@@ -358,6 +358,27 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
               str(tmp_path / "mw.json")])
 
 
+def test_the_determined_tasks_regimes_take_their_tasks_from_the_committed_goal_check(tmp_path, monkeypatch):
+    """A "determined" regime trains on the pretraining tasks the course goal check found determined,
+    in the suite's order; with no such table it says which command makes it."""
+    mw = suite("metaworld")
+    monkeypatch.setattr(regimes, "REPO", tmp_path)
+    with pytest.raises(ValueError, match=r"reproduce metaworld-goal-check` first"):
+        regimes.plan(mw, "fast", "no goal, 5 demos, determined tasks")
+    check = tmp_path / "data" / "results" / "metaworld_goal_check.json"
+    check.parent.mkdir(parents=True)
+    check.write_text(json.dumps({"experiment_id": "metaworld-goal-check", "budget": "course",
+                                 "determined": ["hammer", "door-open"]}))
+    tasks, recipe, settings = regimes.plan(mw, "fast", "no goal, 5 demos, determined tasks")
+    assert tasks == ("door-open", "hammer") and recipe.obs == "no_goal" and settings.demos == 3
+    assert len(regimes.plan(mw, "fast", "no goal, 5 demos")[0]) == 6
+    # --regimes: names that hold commas come out whole
+    declared = regimes.REGIMES["metaworld"]
+    assert regimes.split_regimes("10 demos, no goal, 5 demos, determined tasks,no goal, 10 demos", declared) == [
+        "10 demos", "no goal, 5 demos, determined tasks", "no goal, 10 demos"]
+    assert regimes.split_regimes("no goal, 7 demos", declared) == ["no goal", "7 demos"]
+
+
 def test_regime_components_run_k_at_matched_parameters_in_the_separating_regime(tmp_path, monkeypatch):
     """The regime is the one whose paired FDP - DP interval excludes 0 (largest |mean|); K = 4 is the
     regimes table's FDP row; every other K is matched to its parameter count and paired with K = 4."""
@@ -424,14 +445,27 @@ def test_the_goal_check_tells_a_needed_entry_from_one_that_is_not(tmp_path, monk
     assert jobs._fit_r2(x, y, 1000, 150, 0) > 0.9 > 0.7 > jobs._fit_r2(x[:, [0, 2]], y, 1000, 150, 0)
     assert jobs._fit_r2(x[:, [0, 1]], y, 1000, 150, 0) > 0.9  # x2 is not needed
 
+    # the goal test: an entry the others fix linearly scores ~1, one drawn on its own ~0, a fixed one None
+    others = np.random.default_rng(0).normal(size=(200, 3))
+    x = np.hstack([others, others @ [[1.0], [-2.0], [0.5]] + 3, np.random.default_rng(1).normal(size=(200, 1)),
+                   np.full((200, 1), 0.7)])
+    fit = jobs._reset_fit(x, (3, 4, 5), 160)
+    assert fit["3"] > 0.999 and fit["4"] < 0.2 and fit["5"] is None
+    assert goal_check.goal_text(fit).endswith(" fixed")
+
     def fake(planned, on_result, *a, **k):
         for task, job in planned.items():
             assert job.drop == (36, 37, 38) and job.episodes == goal_check.FAST["demos"]
-            on_result(task, {"task": task, "r2_all": 0.9, "r2_without": 0.5 if task == "hammer" else 0.85})
+            assert job.resets == goal_check.FAST["resets"]
+            goal = {"36": 0.05 if task == "assembly" else 1.0, "37": None, "38": None}
+            on_result(task, {"task": task, "r2_all": 0.9, "r2_without": 0.5 if task == "hammer" else 0.85,
+                             "reset_r2": goal})
 
     monkeypatch.setattr(runner, "run_jobs", fake)
     table = goal_check.reproduce("fast", tmp_path / "results" / "goal.json", progress=False)
-    assert table["not_determined"] == ["hammer"] and len(table["determined"]) == 5
+    assert table["not_determined"] == ["assembly", "hammer"] and len(table["determined"]) == 4
+    assert table["rows"]["assembly"]["action_test"] and not table["rows"]["assembly"]["goal_test"]
+    assert table["rows"]["hammer"]["goal_test"] and not table["rows"]["hammer"]["action_test"]
 
 
 @pytest.mark.parametrize("experiment", ["arm-adaptation", "arm-adapt-tuning", "arm-components", "arm-demos"])

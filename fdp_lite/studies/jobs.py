@@ -249,7 +249,9 @@ class RegressJob:
     """How well the expert's action is predicted from the state, with and without some entries:
     an MLP regressor (one step's observation -> its action, no history) fitted on the first demonstrations
     of `task` and scored on its last `held_out` ones, once on every entry of the observation and once
-    without `drop` (the entries' indices), each as R² = 1 - MSE / variance of the held-out actions."""
+    without `drop` (the entries' indices), each as R² = 1 - MSE / variance of the held-out actions.
+    With `resets`, also whether the dropped entries are a function of the others at the start of an
+    episode (`_reset_fit`, env seeds 0 .. resets-1)."""
     task: str
     episodes: int  # demonstrations of the task (the last `held_out` of them scored)
     drop: tuple
@@ -257,6 +259,7 @@ class RegressJob:
     steps: int = 3000
     seed: int = 0
     settle: int = 0
+    resets: int = 0
 
     def demos(self):
         return {(self.task, self.episodes, self.settle, None)}
@@ -270,7 +273,31 @@ class RegressJob:
                "held_out_episodes": self.held_out, "demos_version": resolve([self.task])[0].demos_version}
         for name, cols in (("all", list(range(obs.shape[1]))), ("without", keep)):
             res[f"r2_{name}"] = round(_fit_r2(obs[:, cols], act, cut, self.steps, self.seed), 4)
+        if self.resets:
+            env = resolve([self.task])[0].make_env(self.task)
+            starts = np.stack([env.reset(seed=s) for s in range(self.resets)])
+            res["reset_r2"] = _reset_fit(starts, self.drop, self.resets - self.resets // 5)
         return res
+
+
+def _reset_fit(x, drop, cut, constant=1e-6):
+    """{entry: held-out R²} of each `drop` entry of the rows of `x` predicted from the other entries
+    by least squares (fitted on rows ..cut, scored on rows cut..); None for an entry that does not vary
+    (std at most `constant`): nothing to predict. Linear: an entry the others fix only through a
+    nonlinear map scores low, so a task can be left out that need not be, never the other way."""
+    x = np.asarray(x, dtype=np.float64)
+    keep = [i for i in range(x.shape[1]) if i not in set(drop)]
+    a = np.hstack([x[:, keep], np.ones((len(x), 1))])
+    out = {}
+    for i in drop:
+        y = x[:, i]
+        if y.std() <= constant:
+            out[str(i)] = None
+            continue
+        coef = np.linalg.lstsq(a[:cut], y[:cut], rcond=None)[0]
+        held = y[cut:]
+        out[str(i)] = round(float(1 - np.mean((a[cut:] @ coef - held) ** 2) / max(held.var(), 1e-12)), 4)
+    return out
 
 
 def _fit_r2(x, y, cut, steps, seed):

@@ -36,8 +36,9 @@ KINDS = {"fdp": {}, "dp": {}, "fdp_uniform": {"router": "uniform"}}
 MOE_KINDS = {"sdp": {}, "mode": {}}
 MOE_REGIMES = ("250k parameters", "400k parameters")
 # regime -> its change of the suite's course run: recipe fields, TrainSettings fields, "params" (FDP's
-# parameter count, reached by its width), "tasks" ("all": every task of the suite, both splits; or the
-# task names; default the pretraining tasks)
+# parameter count, reached by its width), "tasks" ("all": every task of the suite, both splits;
+# "determined": the pretraining tasks its committed goal check finds determined, `determined_tasks`;
+# or the task names; default the pretraining tasks)
 REGIMES = {
     "arm": {
         "base": {},  # 200 demonstrations per task, 4 tasks, about 1.2M parameters: at the ceiling
@@ -52,6 +53,10 @@ REGIMES = {
         "10 demos": {"demos": 10},
         "no goal, 5 demos": {"obs": "no_goal", "demos": 5},
         "no goal, 10 demos": {"obs": "no_goal", "demos": 10},
+        # declared after the two rows above showed the goal check too weak (goal_check's docstring),
+        # before their first run: only the tasks the remade check finds determined without the goal
+        "no goal, 5 demos, determined tasks": {"obs": "no_goal", "demos": 5, "tasks": "determined"},
+        "no goal, 10 demos, determined tasks": {"obs": "no_goal", "demos": 10, "tasks": "determined"},
     },
 }
 # Capacity: FDP's K = 4 timestep embeddings alone hold 132k parameters, so at the narrowest width (8)
@@ -82,6 +87,18 @@ def check_regimes(suite, regimes=None):
     return list(regimes)
 
 
+def split_regimes(text, declared):
+    """The regime names in comma-separated `text`, where a name may hold commas itself ("no goal, 5
+    demos"): at each place the longest run of pieces that is a `declared` name, else one piece (which
+    `check_regimes` then refuses)."""
+    pieces, names, i = [p.strip() for p in text.split(",")], [], 0
+    while i < len(pieces):
+        j = next(j for j in range(len(pieces), i, -1) if j == i + 1 or ", ".join(pieces[i:j]) in declared)
+        names.append(", ".join(pieces[i:j]))
+        i = j
+    return names
+
+
 def check_seeds(seeds):
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 2:
         raise ValueError(f"seeds: got {seeds!r}, expected an integer >= 2 (a run-level interval needs two runs "
@@ -108,13 +125,26 @@ def width_for(suite, params, recipe):
     return cfg.width
 
 
+def determined_tasks(suite):
+    """The pretraining tasks that the suite's committed goal check (`reproduce <suite>-goal-check`,
+    course budget) finds determined without the goal; a ValueError when there is no such table."""
+    from . import RESULTS
+
+    experiment = f"{suite.name}-goal-check"
+    check = matching_table(REPO / RESULTS[experiment], experiment, "course")
+    if "determined" not in check:
+        raise ValueError(f"tasks: the regime takes the tasks {RESULTS[experiment]} finds determined, and it has "
+                         f"none; run `python -m fdp_lite reproduce {experiment}` first")
+    return [t for t in suite.task_names("pretrain") if t in check["determined"]]
+
+
 def plan(suite, budget, regime):
     """(tasks, recipe, settings) of a regime's runs for kind "fdp" (`KINDS` adds each kind's own change)."""
     change = dict(REGIMES[suite.name][regime])
     fast = budget == "fast"
     tasks = change.pop("tasks", None)
-    tasks = tuple(suite.task_names() if tasks == "all" else [suite.check_task(t) for t in tasks] if tasks
-                  else suite.task_names("pretrain"))
+    tasks = tuple(suite.task_names() if tasks == "all" else determined_tasks(suite) if tasks == "determined"
+                  else [suite.check_task(t) for t in tasks] if tasks else suite.task_names("pretrain"))
     params = change.pop("params", None)
     if fast and "demos" in change:
         change["demos"] = FAST["demos"][change["demos"]]
