@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from .data.collection import record_episode
-from .envs import make_env, make_expert
+from .envs import resolve
 
 
 @torch.no_grad()
@@ -40,11 +40,12 @@ def component_similarity(policy, obs, seed=0):
 
 @torch.no_grad()
 def router_trace(policy, task, seed):
-    """The expert's episode of `task` from env seed `seed`, and FDP's router weights at each of
-    its steps (on the To-step observation history, the first frame repeated at the start):
-    {"weights" (T, K), "phases" [T names], "obs" (T, To, Do), "success"}."""
-    env = make_env(task, seed=seed, action_space=policy.config.action_space)
-    ep = record_episode(env, make_expert(task, seed=seed), seed)
+    """The expert's episode of `task` (an arm or a MetaWorld task) from env seed `seed`, and FDP's
+    router weights at each of its steps (on the To-step observation history, the first frame
+    repeated at the start): {"weights" (T, K), "phases" [T names], "obs" (T, To, Do), "success"}."""
+    suite = resolve([task])[0]
+    env = suite.make_env(task, seed=seed, action_space=policy.config.action_space)
+    ep = record_episode(env, suite.make_expert(task, seed=seed), seed)
     to = policy.config.n_obs_steps
     idx = np.clip(np.arange(len(ep["obs"]))[:, None] + np.arange(-(to - 1), 1)[None, :], 0, None)
     obs = torch.as_tensor(ep["obs"][idx], dtype=torch.float32, device=policy.device)

@@ -44,6 +44,18 @@ def test_router_trace_follows_the_expert_episode():
     assert np.isclose(analysis.entropy(np.full(5, 0.2)), np.log(5)) and analysis.entropy([1.0, 0.0]) < 1e-9
 
 
+def test_router_trace_follows_a_metaworld_expert_too():
+    import dataclasses
+
+    from fdp_lite.envs.metaworld_suite import ACTION_DIM as MW_ACTION
+    from fdp_lite.envs.metaworld_suite import OBS_DIM as MW_OBS
+
+    policy = fdp(dataclasses.replace(CFG, obs_dim=MW_OBS, action_dim=MW_ACTION, action_space="delta"))
+    trace = analysis.router_trace(policy, "drawer-open", seed=3)
+    assert trace["success"] and trace["weights"].shape == (len(trace["phases"]), 3)
+    assert trace["obs"].shape == (len(trace["phases"]), 2, MW_OBS)
+
+
 def test_upcycle_router_check_accepts_the_reference_and_names_each_mistake():
     assert ex.check_upcycle_router.strict_check(solutions_upcycling.upcycle_router)
     for kind, words in (("no split", "count twice"), ("copy only", "lowered only the copy"),

@@ -284,7 +284,7 @@ def _reset_fit(x, drop, cut, constant=1e-6):
     """{entry: held-out R²} of each `drop` entry of the rows of `x` predicted from the other entries
     by least squares (fitted on rows ..cut, scored on rows cut..); None for an entry that does not vary
     (std at most `constant`): nothing to predict. Linear: an entry the others fix only through a
-    nonlinear map scores low, so a task can be left out that need not be, never the other way."""
+    nonlinear map scores low too, so a test on it errs towards leaving a task out."""
     x = np.asarray(x, dtype=np.float64)
     keep = [i for i in range(x.shape[1]) if i not in set(drop)]
     a = np.hstack([x[:, keep], np.ones((len(x), 1))])
