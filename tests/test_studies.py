@@ -325,6 +325,12 @@ def test_regimes_plan_their_declared_runs_pair_them_by_seed_and_resume(tmp_path,
     assert r["paired"]["fdp - dp"]["mean"] == pytest.approx(0.2) and r["paired"]["fdp - dp"]["std"] == pytest.approx(0)
     assert r["paired"]["fdp - fdp_uniform"]["mean"] == pytest.approx(0.3)
     assert table["metrics"] == regimes.METRICS and table["regimes_declared"]["one mode"] == {"expert_mode": 0}
+    gaps = regimes.task_gaps(table)  # every task at 0.5 for every run here: no gap on any task
+    assert set(gaps) == set(names) and set(gaps["6 tasks"]) == set(table["regimes"]["6 tasks"]["tasks"])
+    assert all(d["mean"] == 0 and d["runs"] == 2 for g in gaps.values() for d in g.values())
+    table["regimes"]["10 demos"]["rows"]["dp"]["per_seed"][0]["tasks"]["reach"]["success_rate"] = 0.3
+    assert regimes.task_gaps(table)["10 demos"]["reach"]["mean"] == pytest.approx(0.1)
+    table["regimes"]["10 demos"]["rows"]["dp"]["per_seed"][0]["tasks"]["reach"]["success_rate"] = 0.5
     planned.clear()
     again = regimes.reproduce("fast", 2, out, "arm", names, progress=False)
     assert not planned and again["regimes"] == table["regimes"]

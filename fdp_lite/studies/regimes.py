@@ -247,6 +247,19 @@ def summarize(data):
                 r["paired"][f"{a} - {b}"] = paired_difference([ra[s] for s in both], [rb[s] for s in both])
 
 
+def task_gaps(data, a="fdp", b="dp"):
+    """{regime: {task: paired difference a − b of the task's success rate}} of a regimes table, run by
+    run on the same seeds, for each regime with two or more seeds of both rows: where a gap is."""
+    out = {}
+    for name, r in data.get("regimes", {}).items():
+        ra, rb = ({e["seed"]: e["tasks"] for e in r["rows"].get(k, {}).get("per_seed", [])} for k in (a, b))
+        both = sorted(set(ra) & set(rb))
+        if len(both) >= 2:
+            out[name] = {t: paired_difference([ra[s][t]["success_rate"] for s in both],
+                                              [rb[s][t]["success_rate"] for s in both]) for t in r["tasks"]}
+    return out
+
+
 def verdict(d):
     """A paired difference read out: "ahead" / "behind" when its interval excludes 0, else "tie"."""
     return "ahead" if d["low"] > 0 else "behind" if d["high"] < 0 else "tie"
