@@ -25,6 +25,7 @@ from ..pipeline import EVAL_SEED, POLICY, policy_config
 from ..policies import make_policy, match_params
 from ..settings import split_change
 from ..stats import paired_difference, run_interval
+from . import RESULTS
 from .jobs import TrainJob, demos_version
 from .table import ResultsTable, matching_table, pooled, slug
 
@@ -128,8 +129,6 @@ def width_for(suite, params, recipe):
 def determined_tasks(suite):
     """The pretraining tasks that the suite's committed goal check (`reproduce <suite>-goal-check`,
     course budget) finds determined without the goal; a ValueError when there is no such table."""
-    from . import RESULTS
-
     experiment = f"{suite.name}-goal-check"
     check = matching_table(REPO / RESULTS[experiment], experiment, "course")
     if "determined" not in check:
@@ -239,25 +238,24 @@ def summarize(data):
                 row["tasks"] = pooled([e["tasks"] for e in row["per_seed"]])
                 row["params"] = row["per_seed"][0]["params"]
                 row["train_seconds_max"] = max(e["train_seconds"] for e in row["per_seed"])
-        r["paired"] = {}
-        for a, b in (p for p in PAIRS if set(p) <= set(r["rows"])):
-            ra, rb = ({e["seed"]: e["mean_success"] for e in r["rows"][k]["per_seed"]} for k in (a, b))
-            both = sorted(set(ra) & set(rb))
-            if len(both) >= 2:
-                r["paired"][f"{a} - {b}"] = paired_difference([ra[s] for s in both], [rb[s] for s in both])
+        pairs = {f"{a} - {b}": paired_by_seed(r, a, b) for a, b in PAIRS if {a, b} <= set(r["rows"])}
+        r["paired"] = {name: d for name, d in pairs.items() if d is not None}
+
+
+def paired_by_seed(regime, a, b, value=lambda e: e["mean_success"]):
+    """The paired difference a − b of `value` of a regime's runs (`paired_difference`) over the seeds
+    both rows have; None when they share fewer than two."""
+    ra, rb = ({e["seed"]: value(e) for e in regime["rows"].get(k, {}).get("per_seed", [])} for k in (a, b))
+    both = sorted(set(ra) & set(rb))
+    return paired_difference([ra[s] for s in both], [rb[s] for s in both]) if len(both) >= 2 else None
 
 
 def task_gaps(data, a="fdp", b="dp"):
     """{regime: {task: paired difference a − b of the task's success rate}} of a regimes table, run by
     run on the same seeds, for each regime with two or more seeds of both rows: where a gap is."""
-    out = {}
-    for name, r in data.get("regimes", {}).items():
-        ra, rb = ({e["seed"]: e["tasks"] for e in r["rows"].get(k, {}).get("per_seed", [])} for k in (a, b))
-        both = sorted(set(ra) & set(rb))
-        if len(both) >= 2:
-            out[name] = {t: paired_difference([ra[s][t]["success_rate"] for s in both],
-                                              [rb[s][t]["success_rate"] for s in both]) for t in r["tasks"]}
-    return out
+    gaps = {name: {t: paired_by_seed(r, a, b, lambda e, t=t: e["tasks"][t]["success_rate"]) for t in r["tasks"]}
+            for name, r in data.get("regimes", {}).items()}
+    return {name: g for name, g in gaps.items() if None not in g.values()}
 
 
 def verdict(d):

@@ -263,7 +263,9 @@ def errorbars(name, points):
         strips = []
         if p.get("x_interval") and None not in p["x_interval"]:
             strips.append([(p["x_interval"][0], -p["y"]), (p["x_interval"][1], -p["y"])])
-        strips += [w for w in [_whisker(p["x"], p.get("y_interval"))] if w]
+        whisker = _whisker(p["x"], p.get("y_interval"))
+        if whisker:
+            strips.append(whisker)
         path = _slug(label)
         fig.log(path, rr.Points2D([(p["x"], -p["y"])], radii=p.get("radius", 0.01 * span), colors=[colour],
                                   labels=[str(label)]), static=True)
